@@ -1,0 +1,1 @@
+"""`dvrkds calib ...`: camera calibration files."""

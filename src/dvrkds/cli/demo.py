@@ -1,0 +1,1 @@
+"""`dvrkds demo`: the README's main job."""

@@ -1,0 +1,1 @@
+"""`dvrkds run | status | dag`: the pipeline engine's verbs."""
