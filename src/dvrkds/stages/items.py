@@ -1,0 +1,166 @@
+"""Per-item incrementality: a stage whose `meta.items` lists items (trajectories) is run on the stale
+items only, and the engine keeps one hash record per item in stages.lock.
+
+```yaml
+stages:
+  rectify:
+    cmd: python pipeline/rectify.py
+    deps: [data/raw/manifest.yaml, data/work/sync, calib]
+    outs: [data/work/rectify]
+    meta:
+      items:
+        manifest: data/raw/manifest.yaml   # or  dir: data/work/sync  (one item per entry)
+        key: trajectories                   # the list inside the manifest
+        name: trajectory                    # the record field naming the item
+        deps: [data/work/sync/{item}, "calib/{calibration}/left.yaml"]
+        outs: [data/work/rectify/{item}]    # default: <each out>/{item}
+```
+
+Templates are filled from `item` and the fields of the item's manifest record. An item is stale when it
+is new, its record changed, one of its deps changed, or one of its outs changed or is missing; every item
+is stale when the stage's cmd, a tracked param, or a shared dep (a dep outside every item template)
+changed. Stage deps and outs that contain item templates ("containers") are not compared as a whole.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dvrkds.errors import InputError
+from dvrkds.stages.hashing import TEMP_MARKERS
+from dvrkds.stages.spec import Pipeline, Stage, norm_path, overlaps
+
+NAME_FIELDS = ("trajectory", "name", "id")
+
+
+@dataclass
+class Item:
+    name: str
+    vars: dict[str, Any]
+    deps: list[str] = field(default_factory=list)
+    outs: list[str] = field(default_factory=list)
+    record_md5: str = ""
+
+
+def template_prefix(t: str) -> str:
+    head = t.split("{", 1)[0]
+    return head.rsplit("/", 1)[0] if "/" in head else "."
+
+
+def dep_templates(stage: Stage) -> list[str]:
+    it = stage.items
+    assert it is not None
+    if it.deps:
+        return list(it.deps)
+    return [f"{it.dir}/{{item}}"] if it.dir else []
+
+
+def out_templates(stage: Stage) -> list[str]:
+    it = stage.items
+    assert it is not None
+    if it.outs:
+        return list(it.outs)
+    return [f"{o.path}/{{item}}" for o in stage.outs]
+
+
+def container_deps(stage: Stage) -> set[str]:
+    it = stage.items
+    prefixes = [template_prefix(t) for t in dep_templates(stage)] + [it.manifest or it.dir]
+    return {d for d in stage.deps if any(overlaps(d, p) for p in prefixes)}
+
+
+def container_outs(stage: Stage) -> set[str]:
+    prefixes = [template_prefix(t) for t in out_templates(stage)]
+    return {o for o in stage.out_paths if any(overlaps(o, p) for p in prefixes)}
+
+
+def _fill(t: str, item: Item, stage: Stage) -> str:
+    try:
+        path = t.format_map(item.vars)
+    except KeyError as exc:
+        raise InputError(f"stage {stage.name}: item {item.name}: template {t} names {{{exc.args[0]}}}, which its record lacks") from None
+    except (ValueError, IndexError):
+        raise InputError(f"stage {stage.name}: template {t} is not a valid {{field}} template") from None
+    return norm_path(path, where=f"stage {stage.name}: item {item.name}")
+
+
+def _check_name(name: str, stage: Stage, src: str) -> str:
+    if not name or "/" in name or name.startswith(".") or any(m in name for m in TEMP_MARKERS):
+        raise InputError(f"{src}: item name {name!r} (stage {stage.name}) must be a plain file name")
+    return name
+
+
+def _records(pipeline: Pipeline, stage: Stage) -> list[tuple[str, dict]]:
+    it = stage.items
+    root = Path(pipeline.root)
+    if it.dir:
+        d = root / it.dir
+        if not d.is_dir():
+            return []
+        names = sorted(e.name for e in os.scandir(d) if not e.name.startswith(".") and not any(m in e.name for m in TEMP_MARKERS))
+        return [(_check_name(n, stage, it.dir), {}) for n in names]
+    mpath = root / it.manifest
+    if not mpath.exists():
+        return []
+    try:
+        data = yaml.safe_load(mpath.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise InputError(f"{it.manifest}: not valid YAML ({exc})") from None
+    if it.key:
+        if not isinstance(data, dict) or it.key not in data:
+            raise InputError(f"{it.manifest}: no key {it.key} (stage {stage.name} lists its items there)")
+        data = data[it.key]
+    elif isinstance(data, dict) and "trajectories" in data:
+        data = data["trajectories"]
+    if isinstance(data, dict):  # {name: record}
+        data = [dict(rec or {}, **{"__name": k}) if isinstance(rec, dict) or rec is None else {"__name": k, "value": rec}
+                for k, rec in data.items()]
+    if not isinstance(data, list):
+        raise InputError(f"{it.manifest}: expected a list of items (stage {stage.name})")
+    out = []
+    seen = set()
+    for i, rec in enumerate(data):
+        if isinstance(rec, (str, int)):
+            name, rec = str(rec), {}
+        elif isinstance(rec, dict):
+            if "__name" in rec:
+                name = str(rec.pop("__name"))
+            elif it.name:
+                if it.name not in rec:
+                    raise InputError(f"{it.manifest}: entry {i + 1} has no field {it.name} (stage {stage.name})")
+                name = str(rec[it.name])
+            else:
+                fld = next((f for f in NAME_FIELDS if f in rec), None)
+                if fld is None:
+                    raise InputError(f"{it.manifest}: entry {i + 1} has none of the fields {', '.join(NAME_FIELDS)}; set meta.items.name")
+                name = str(rec[fld])
+        else:
+            raise InputError(f"{it.manifest}: entry {i + 1} is neither a name nor a mapping")
+        _check_name(name, stage, it.manifest)
+        if name in seen:
+            raise InputError(f"{it.manifest}: item {name} is listed twice")
+        seen.add(name)
+        out.append((name, rec))
+    return out
+
+
+def resolve_items(pipeline: Pipeline, stage: Stage) -> list[Item]:
+    """The stage's items with their per-item deps and outs, in manifest / directory order."""
+    items = []
+    dts, ots = dep_templates(stage), out_templates(stage)
+    for name, rec in _records(pipeline, stage):
+        vars_ = {k: v for k, v in rec.items() if isinstance(k, str)}
+        vars_["item"] = name
+        rec_md5 = hashlib.md5(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest() if rec else ""
+        item = Item(name=name, vars=vars_, record_md5=rec_md5)
+        item.deps = [_fill(t, item, stage) for t in dts]
+        item.outs = [_fill(t, item, stage) for t in ots]
+        items.append(item)
+    return items

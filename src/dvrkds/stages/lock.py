@@ -1,0 +1,135 @@
+"""stages.lock (what each stage last ran on) and the workspace run lock (one `dvrkds run` at a time).
+
+stages.lock mirrors dvc.lock (schema 2.0): per stage `cmd`, `deps` and `outs` as lists of
+{path, hash: md5, md5, size, nfiles}, `params` as {file: {key: value}}; dvrkds adds `items` for
+per-item stages. Keys and lists are sorted so that diffs stay small. It is replaced atomically.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from dvrkds.errors import InputError
+
+LOCK_FILE = "stages.lock"
+RUN_LOCK = ".dvrkds/run.lock"
+
+
+class LockfileError(InputError):
+    """stages.lock cannot be read."""
+
+
+def read_lock(root: Path) -> dict[str, dict]:
+    path = Path(root) / LOCK_FILE
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except FileNotFoundError:
+        return {}
+    except yaml.YAMLError as exc:
+        raise LockfileError(f"{LOCK_FILE} is not valid YAML ({exc}); delete it to re-run every stage") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):
+        raise LockfileError(f"{LOCK_FILE}: unexpected layout; delete it to re-run every stage")
+    return data.get("stages") or {}
+
+
+def _sorted_entry(entry: dict) -> dict:
+    out = dict(entry)
+    for key in ("deps", "outs"):
+        if key in out:
+            out[key] = sorted(out[key], key=lambda d: d["path"])
+    return out
+
+
+def write_lock(root: Path, stages: dict[str, dict]) -> None:
+    """Write stages.lock atomically: a temporary sibling, fsync, rename."""
+    path = Path(root) / LOCK_FILE
+    body = {"schema": "2.0", "stages": {k: _sorted_entry(v) for k, v in sorted(stages.items())}}
+    text = yaml.safe_dump(body, sort_keys=True, default_flow_style=False, allow_unicode=True, width=120)
+    tmp = path.with_name(f".{LOCK_FILE}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def update_lock(root: Path, name: str, entry: dict | None) -> None:
+    stages = read_lock(root)
+    if entry is None:
+        stages.pop(name, None)
+    else:
+        stages[name] = entry
+    write_lock(root, stages)
+
+
+class RunLock:
+    """An exclusive flock on `.dvrkds/run.lock`; the kernel drops it when its process dies, however it
+    dies, so the lock of a killed run is recovered by the next one. The file names the holder."""
+
+    def __init__(self, root: Path):
+        self.path = Path(root) / RUN_LOCK
+        self.fd: int | None = None
+
+    def holder(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.path.read_text() or "{}")
+        except (OSError, ValueError):
+            return {}
+
+    def acquire(self, *, wait: bool = True, on_wait: Callable[[str], None] | None = None, poll: float = 0.2) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        told = False
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError as exc:
+                if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                    os.close(fd)
+                    raise
+                h = self.holder()
+                who = f"pid {h.get('pid', '?')}" + (f" since {h['since']}" if "since" in h else "")
+                if not wait:
+                    os.close(fd)
+                    raise InputError(
+                        f"another dvrkds run ({who}) is running in {self.path.parent.parent}; wait for it, or run without --no-wait to queue"
+                    )
+                if not told and on_wait is not None:
+                    on_wait(f"waiting for another dvrkds run ({who}) in this workspace to finish ...")
+                    told = True
+                time.sleep(poll)
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "argv": sys.argv[1:]}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(info).encode(), 0)
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            try:
+                os.ftruncate(self.fd, 0)
+                fcntl.flock(self.fd, fcntl.LOCK_UN)
+            finally:
+                os.close(self.fd)
+                self.fd = None
+
+    def __enter__(self) -> "RunLock":
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
