@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dvrkds.camera.model import NEAR_PLANE_M, StereoCamera, project_points
+from dvrkds.camera.model import StereoCamera, camera_eye, project_points
 from dvrkds.geometry import transform_points
 from dvrkds.kinematics.arms import WRIST_FRAME_NAMES
 
@@ -182,8 +182,7 @@ def line_from_points(p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
 def shaft_lines(frames: torch.Tensor, camera: StereoCamera, side: str = "left") -> torch.Tensor:
     """(B, 6, 4, 4) wrist frames in the left camera frame -> (B, 2, 2) edge lines (theta, rho) in
     pixels of one rectified image; edge 0 is offset along +n, edge 1 along -n."""
-    eye = torch.tensor(camera.eye_offsets((side,))[0], dtype=frames.dtype, device=frames.device)
-    edges = shaft_edges_3d(frames, eye)  # (B, 2, 2, 3)
+    edges = shaft_edges_3d(frames, camera_eye(camera, side, frames))  # (B, 2, 2, 3)
     px = project_points(edges.reshape(frames.shape[0], 4, 3), camera, side).reshape(-1, 2, 2, 2)
     return line_from_points(px[:, :, 0], px[:, :, 1])
 

@@ -100,6 +100,13 @@ _ROS_FIELDS = (
 )
 
 
+def _read_only(*arrays: Any) -> tuple:
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a.setflags(write=False)
+    return tuple(arrays)
+
+
 def _check_side(side: str) -> None:
     if side not in ("left", "right"):
         raise ValueError(f"side must be 'left' or 'right', not {side!r}")
@@ -297,7 +304,9 @@ class StereoCalibration:
             side: 'left' or 'right'.
             map_type: ``cv2.CV_32FC1`` (default, exact) -> map1 = x (H, W) float32, map2 = y (H, W)
                 float32; or ``cv2.CV_16SC2`` (fast fixed point) -> map1 (H, W, 2) int16 integer
-                coordinates, map2 (H, W) uint16 interpolation-table indices (1/32 px).
+                coordinates, map2 (H, W) uint16 interpolation-table indices (1/32 px); or
+                ``cv2.CV_32FC2`` -> map1 (H, W, 2) float32 (x, y), map2 empty.
+            The cached arrays are returned read-only.
         """
         _check_side(side)
         if map_type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
@@ -306,7 +315,7 @@ class StereoCalibration:
         if key not in self._cache:
             cam = self.camera(side)
             m1, m2 = cv2.initUndistortRectifyMap(cam.K, cam.D, cam.R, cam.P[:, :3], cam.size, map_type)
-            self._cache[key] = (m1, m2)
+            self._cache[key] = _read_only(m1, m2)
         return self._cache[key]
 
     def rectify_image(
@@ -356,10 +365,10 @@ class StereoCalibration:
                 raw = np.stack((u, v), axis=-1).reshape(-1, 1, 2)
                 rect = cv2.undistortPoints(raw, cam.K, cam.D, R=cam.R, P=cam.P, criteria=_UNDISTORT_CRITERIA)
                 rect = rect.reshape(cam.height, cam.width, 2).astype(np.float32)
-                self._cache[key] = (np.ascontiguousarray(rect[..., 0]), np.ascontiguousarray(rect[..., 1]))
+                self._cache[key] = _read_only(np.ascontiguousarray(rect[..., 0]), np.ascontiguousarray(rect[..., 1]))
             else:
                 fx, fy = self.distortion_maps(side, cv2.CV_32FC1)
-                self._cache[key] = cv2.convertMaps(fx, fy, cv2.CV_16SC2)
+                self._cache[key] = _read_only(*cv2.convertMaps(fx, fy, cv2.CV_16SC2))
         return self._cache[key]
 
     def distort_image(
@@ -510,9 +519,16 @@ class OpenCVStereoCalibration:
     def to_stereo_calibration(self, left_name: str = "left", right_name: str = "right") -> StereoCalibration:
         """The ROS pair (K, D, R, P per camera) that ROS camera_calibration would write."""
         R1, R2, P1, P2, _ = self.rectify()
-        left = CameraCalibration(self.width, self.height, left_name, self.K1, self.D1, R1, P1, _dist_model(self.D1))
-        right = CameraCalibration(self.width, self.height, right_name, self.K2, self.D2, R2, P2, _dist_model(self.D2))
+        D1, D2 = _ros_distortion(self.D1), _ros_distortion(self.D2)
+        left = CameraCalibration(self.width, self.height, left_name, self.K1, D1, R1, P1, _dist_model(D1))
+        right = CameraCalibration(self.width, self.height, right_name, self.K2, D2, R2, P2, _dist_model(D2))
         return StereoCalibration(left, right)
+
+
+def _ros_distortion(D: np.ndarray) -> np.ndarray:
+    """ROS plumb_bob has 5 coefficients: a 4-coefficient OpenCV model gets k3 = 0 (the same model)."""
+    D = np.asarray(D, dtype=np.float64).reshape(-1)
+    return np.concatenate((D, [0.0])) if D.size == 4 else D
 
 
 def _dist_model(D: np.ndarray) -> str:
@@ -619,7 +635,7 @@ def _validate_camera(cam: CameraCalibration, source: str) -> None:
     if cam.D.size not in _OPENCV_DIST_LENGTHS:
         raise CalibrationError(
             f"{source}: field 'distortion_coefficients' has {cam.D.size} values; "
-            f"expected 5 (plumb_bob) or 8 (rational_polynomial)"
+            "expected 5 (plumb_bob) or 8 (rational_polynomial); OpenCV also takes 4, 12 or 14"
         )
     K, P, R = cam.K, cam.P, cam.R
     for field_name, fx, fy in (("camera_matrix", K[0, 0], K[1, 1]), ("projection_matrix", P[0, 0], P[1, 1])):
@@ -688,7 +704,10 @@ def _load_yaml_mapping(path: Path, loader: type = yaml.SafeLoader, text_filter=N
     if text_filter is not None:
         text = text_filter(text)
     try:
-        data = yaml.load(text, Loader=loader)  # noqa: S506 - loader is yaml.SafeLoader or a subclass
+        if loader is yaml.SafeLoader:
+            data = yaml.safe_load(text)
+        else:
+            data = yaml.load(text, Loader=loader)  # noqa: S506 - a yaml.SafeLoader subclass
     except yaml.YAMLError as exc:
         where = ""
         mark = getattr(exc, "problem_mark", None)
@@ -869,7 +888,9 @@ def write_ros_camera(path: str | os.PathLike, camera: CameraCalibration, ros_pre
     return path
 
 
-def read_ros_stereo(directory: str | os.PathLike, left: str = "left.yaml", right: str = "right.yaml") -> StereoCalibration:
+def read_ros_stereo(
+    directory: str | os.PathLike, left: str = "left.yaml", right: str = "right.yaml"
+) -> StereoCalibration:
     """Read and validate the ROS pair ``directory/left.yaml``, ``directory/right.yaml``."""
     directory = Path(directory)
     if not directory.exists():
@@ -892,7 +913,9 @@ def write_ros_stereo(
     """Write the pair as ``directory/left.yaml`` and ``directory/right.yaml`` (both or neither)."""
     directory = Path(directory)
     lpath, rpath = directory / left, directory / right
-    _atomic_write_texts([(lpath, stereo.left.to_ros_yaml(ros_precision)), (rpath, stereo.right.to_ros_yaml(ros_precision))])
+    _atomic_write_texts(
+        [(lpath, stereo.left.to_ros_yaml(ros_precision)), (rpath, stereo.right.to_ros_yaml(ros_precision))]
+    )
     return lpath, rpath
 
 
@@ -983,7 +1006,9 @@ def _opencv_size(data: Mapping, src: str, image_size: tuple[int, int] | None) ->
                 f"{src}: missing field 'image_width' (and 'image_height'; or 'image_size' [width, height]); "
                 "or pass the image size"
             )
-    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and float(x) == int(x) for x in (w, h)):
+    if not all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 and float(x) == int(x) for x in (w, h)
+    ):
         raise CalibrationError(f"{src}: image size must be two positive integers, got {w!r} x {h!r}")
     return int(w), int(h)
 
@@ -1018,7 +1043,9 @@ def read_opencv_stereo(
     for name in ("K1", "K2"):
         K = getattr(calib, name)
         if not (K[0, 0] > 0 and K[1, 1] > 0):
-            raise CalibrationError(f"{src}: field '{name}' has a non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
+            raise CalibrationError(
+                f"{src}: field '{name}' has a non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})"
+            )
     R = calib.R
     ortho = float(np.abs(R.T @ R - np.eye(3)).max())
     if ortho > ROTATION_TOLERANCE or abs(np.linalg.det(R) - 1.0) > ROTATION_TOLERANCE:
@@ -1055,7 +1082,10 @@ def load_stereo_calibration(
     if p.is_dir():
         return read_ros_stereo(p)
     if not p.exists():
-        raise CalibrationError(f"{p}: calibration not found (expected a directory with left.yaml and right.yaml, or an OpenCV stereo file)")
+        raise CalibrationError(
+            f"{p}: calibration not found (expected a directory with left.yaml and right.yaml, "
+            "or an OpenCV stereo file)"
+        )
     return read_opencv_stereo(p, image_size, t_scale).to_stereo_calibration()
 
 

@@ -72,6 +72,17 @@ class StereoCamera:
         return np.array([[0.0 if s == "left" else self.baseline, 0.0, 0.0] for s in sides])
 
 
+def camera_eye(camera: StereoCamera, side: str, like: torch.Tensor) -> torch.Tensor:
+    """(3,) optical centre of 'left' or 'right' in the left camera frame, as a tensor like `like`;
+    differentiable in the baseline when the camera holds tensors."""
+    zero = torch.zeros((), dtype=like.dtype, device=like.device)
+    if side == "left":
+        return torch.stack((zero, zero, zero))
+    if side != "right":
+        raise ValueError(f"side must be 'left' or 'right', not {side!r}")
+    return torch.stack((zero + camera.baseline, zero, zero))
+
+
 def project_points(points: torch.Tensor, camera: StereoCamera, side: str = "left") -> torch.Tensor:
     """Project points given in the left camera frame into one rectified image.
 
@@ -83,6 +94,7 @@ def project_points(points: torch.Tensor, camera: StereoCamera, side: str = "left
     Returns:
         (B, N, 2) pixel coordinates (x, y); points outside the image keep their coordinates,
         negative ones included. Depth is clamped at NEAR_PLANE_M so gradients stay finite.
+        The camera's fields may be tensors, for gradients with respect to the camera.
     """
     x = points[..., 0]
     if side == "right":

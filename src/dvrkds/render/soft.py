@@ -13,15 +13,17 @@ from __future__ import annotations
 
 import torch
 
-from dvrkds.camera.model import StereoCamera
+from dvrkds.camera.model import StereoCamera, camera_eye
 
 _RAY_CACHE: dict[tuple, torch.Tensor] = {}
 
 
 def pixel_rays(camera: StereoCamera, dtype: torch.dtype = torch.float32, device=None) -> torch.Tensor:
-    """(H * W, 3) unit ray directions through pixel centres (integer coordinates), row-major."""
+    """(H * W, 3) unit ray directions through pixel centres (integer coordinates), row-major.
+    Cached, except when the camera's intrinsics are tensors (then differentiable in them)."""
+    differentiable = any(isinstance(x, torch.Tensor) for x in (camera.fx, camera.fy, camera.cx, camera.cy))
     key = (camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy, dtype, str(device))
-    rays = _RAY_CACHE.get(key)
+    rays = None if differentiable else _RAY_CACHE.get(key)
     if rays is None:
         v, u = torch.meshgrid(
             torch.arange(camera.height, dtype=torch.float64),
@@ -30,9 +32,10 @@ def pixel_rays(camera: StereoCamera, dtype: torch.dtype = torch.float32, device=
         )
         d = torch.stack(((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, torch.ones_like(u)), dim=-1)
         rays = (d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)).reshape(-1, 3).to(dtype=dtype, device=device)
-        if len(_RAY_CACHE) > 16:
-            _RAY_CACHE.clear()
-        _RAY_CACHE[key] = rays
+        if not differentiable:
+            if len(_RAY_CACHE) > 16:
+                _RAY_CACHE.clear()
+            _RAY_CACHE[key] = rays
     return rays
 
 
@@ -91,7 +94,7 @@ def soft_silhouettes(
     radii = radii.to(endpoints)
     out = []
     for side in sides:
-        eye = torch.tensor(camera.eye_offsets((side,))[0], dtype=endpoints.dtype, device=endpoints.device)
+        eye = camera_eye(camera, side, endpoints)
         sd = capsule_signed_distance(endpoints - eye, radii, rays, camera.fx)
         # log(1 - occupancy) summed over capsules = union; logsigmoid keeps it stable.
         log_empty = torch.nn.functional.logsigmoid(sd / sigma).sum(dim=1)

@@ -1,0 +1,110 @@
+"""Self-supervised image losses of the paper (section II.E): mask, keypoints, shaft lines.
+
+All take batched renders and references for C cameras and return one value per sample, so that
+callers can average (training) or stop per frame (gradient-descent baseline).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+
+def mask_loss(silhouettes: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Mask MSE plus the absolute difference of areas (paper eq. 4), per pixel.
+
+    The paper sums over pixels; dividing by the pixel count keeps the weights independent of
+    the rendering resolution.
+
+    Args:
+        silhouettes: (B, C, H, W) soft silhouettes in [0, 1].
+        reference: (B, C, H, W) reference masks in [0, 1].
+
+    Returns:
+        (B,) loss, averaged over cameras.
+    """
+    n = silhouettes.shape[-1] * silhouettes.shape[-2]
+    mse = ((silhouettes - reference) ** 2).flatten(2).sum(-1) / n
+    area = (silhouettes.flatten(2).sum(-1) - reference.flatten(2).sum(-1)).abs() / n
+    return (mse + area).mean(dim=1)
+
+
+def keypoint_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean Euclidean distance between rendered and reference keypoints (paper eq. 5), pixels.
+
+    Args:
+        keypoints, reference: (B, C, K, 2).
+        weights: (B, C, K) in [0, 1] (e.g. 0 for low-likelihood detections), or None.
+
+    Returns:
+        (B,) loss.
+    """
+    d = torch.sqrt(((keypoints - reference) ** 2).sum(-1) + 1e-12)
+    if weights is None:
+        return d.mean(dim=(1, 2))
+    return (d * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp(min=1e-6)
+
+
+def line_distance(lines: torch.Tensor, reference: torch.Tensor, gamma: float = 0.01) -> torch.Tensor:
+    """Distance between (theta, rho) lines, |dtheta|_pi + gamma |drho| (paper eq. 6).
+
+    A line (theta, rho) is also (theta - pi, -rho); theta near 0 and near pi are compared through
+    whichever form is closer, so the distance has no jump where theta wraps.
+
+    Args:
+        lines, reference: (..., 2) as (theta, rho), theta in [0, pi).
+
+    Returns:
+        (...) distance.
+    """
+    dt = lines[..., 0] - reference[..., 0]
+    direct = dt.abs() + gamma * (lines[..., 1] - reference[..., 1]).abs()
+    wrapped_dt = dt - torch.sign(dt) * math.pi
+    flipped = wrapped_dt.abs() + gamma * (lines[..., 1] + reference[..., 1]).abs()
+    return torch.minimum(direct, flipped)
+
+
+def shaft_loss(
+    lines: torch.Tensor, reference: torch.Tensor, gamma: float = 0.01, valid: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean distance of the two shaft edges, matched in whichever order is closer.
+
+    Args:
+        lines, reference: (B, C, 2, 2): two edges of (theta, rho) per camera.
+        valid: (B, C) bool/float, 0 where the reference edges were not detected.
+
+    Returns:
+        (B,) loss.
+    """
+    same = line_distance(lines, reference, gamma).mean(-1)
+    swapped = line_distance(lines, reference.flip(-2), gamma).mean(-1)
+    per_camera = torch.minimum(same, swapped)  # (B, C)
+    if valid is None:
+        return per_camera.mean(-1)
+    valid = valid.to(per_camera)
+    return (per_camera * valid).sum(-1) / valid.sum(-1).clamp(min=1e-6)
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """w of paper eq. 3, and gamma of eq. 6."""
+
+    mask: float = 1.0
+    keypoints: float = 0.01
+    shaft: float = 0.1
+    gamma: float = 0.01
+
+
+def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None) -> torch.Tensor:
+    """(B,) w . [mask, keypoints, shaft] for a `render.ToolRender` against a reference ToolRender-like
+    object (its `silhouettes` holding the reference masks); terms whose weight is 0 are skipped."""
+    total = torch.zeros(render.keypoints.shape[0], dtype=render.keypoints.dtype, device=render.keypoints.device)
+    if weights.mask and render.silhouettes is not None:
+        total = total + weights.mask * mask_loss(render.silhouettes, reference.silhouettes)
+    if weights.keypoints:
+        total = total + weights.keypoints * keypoint_loss(render.keypoints, reference.keypoints, keypoint_weights)
+    if weights.shaft:
+        total = total + weights.shaft * shaft_loss(render.lines, reference.lines, weights.gamma, lines_valid)
+    return total

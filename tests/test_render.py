@@ -1,0 +1,200 @@
+"""The renderer: projection against OpenCV, soft against hard masks, shaft lines against the edges
+of rendered masks, gradients against finite differences, and pose recovery by gradient descent."""
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dvrkds.camera import StereoCamera, project_points
+from dvrkds.correction import LossWeights, total_loss
+from dvrkds.geometry import rotation_angle
+from dvrkds.kinematics import THETA_DIM, theta_to_eef
+from dvrkds.render import hard_masks, rasterize_mask, render_theta
+from dvrkds.sim import Scene
+from dvrkds.tool import LND_KEYPOINTS, lnd_mesh
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return Scene()
+
+
+def _poses(scene, n=4, seed=0):
+    """n in-view configurations around the default one: (psm_q, jaw, ecm_q) float64 tensors."""
+    rng = np.random.default_rng(seed)
+    psm_q, jaw, ecm_q = scene.state()
+    psm = psm_q.repeat(n, 1) + torch.as_tensor(rng.uniform(-1, 1, (n, 6)) * [0.1, 0.1, 0.01, 0.8, 0.5, 0.5])
+    ecm = ecm_q.repeat(n, 1) + torch.as_tensor(rng.uniform(-1, 1, (n, 4)) * [0.05, 0.05, 0.005, 0.3])
+    return psm, torch.as_tensor(rng.uniform(0.0, 1.0, n)), ecm
+
+
+def test_projection_matches_cv2_project_points():
+    cam = StereoCamera()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.05, -0.04, 0.05], [0.05, 0.04, 0.2], (50, 3))
+    for side, tvec in (("left", np.zeros(3)), ("right", np.array([-cam.baseline, 0, 0]))):
+        ours = project_points(torch.as_tensor(pts)[None], cam, side)[0].numpy()
+        ref, _ = cv2.projectPoints(pts, np.zeros(3), tvec, cam.K, None)
+        np.testing.assert_allclose(ours, ref.reshape(-1, 2), atol=1e-9)
+        P = cam.projection_matrix(side)
+        h = (P @ np.c_[pts, np.ones(len(pts))].T).T
+        np.testing.assert_allclose(ours, h[:, :2] / h[:, 2:], atol=1e-9)
+
+
+def _iou(a, b):
+    return (a & b).sum() / max((a | b).sum(), 1)
+
+
+@pytest.mark.parametrize("scale", [0.25, 1.0])
+def test_soft_silhouettes_agree_with_hard_masks(scene, scale):
+    cam = scene.camera.scaled(scale)
+    psm, jaw, ecm = _poses(scene, 3)
+    soft = scene.render(psm, jaw, ecm, camera=cam, sigma=0.1).silhouettes.numpy() > 0.5
+    hard = scene.masks(psm, jaw, ecm, camera=cam) > 0
+    assert hard.sum() > 0.02 * hard.size  # the tool is in view
+    for b in range(3):
+        for c in range(2):
+            assert _iou(soft[b, c], hard[b, c]) >= 0.97
+
+
+def test_exact_capsule_masks_agree_with_the_triangle_mesh(scene):
+    psm, jaw, ecm = _poses(scene, 2, seed=1)
+    frames = scene.wrist_frames(psm, jaw, ecm)
+    exact = hard_masks(frames, scene.camera) > 0
+    for b in range(2):
+        verts, faces, _ = lnd_mesh(frames[b].numpy(), segments=48, rings=8)
+        for c, side in enumerate(("left", "right")):
+            mesh = rasterize_mask(verts, faces, scene.camera, side) > 0
+            assert _iou(exact[b, c], mesh) >= 0.97
+
+
+def test_shaft_lines_lie_on_the_edges_of_the_rendered_mask(scene):
+    psm, jaw, ecm = _poses(scene, 3, seed=2)
+    r = scene.render(psm, jaw, ecm, silhouettes=False, dtype=torch.float64)
+    masks = scene.masks(psm, jaw, ecm)
+    H, W = masks.shape[-2:]
+    ys, xs = np.mgrid[0:H, 0:W]
+    for b in range(3):
+        for c in range(2):
+            edges = cv2.Canny(masks[b, c], 50, 150) > 0
+            kp = r.keypoints[b, c].numpy()
+            for theta, rho in r.lines[b, c].numpy():
+                dist = np.abs(xs * math.cos(theta) + ys * math.sin(theta) - rho)
+                # edge pixels near the line, away from the wrist (the shaft end keypoint)
+                far = np.hypot(xs - kp[0, 0], ys - kp[0, 1]) > 40
+                sel = edges & (dist < 3) & far
+                assert sel.sum() > 100, "the predicted edge has no mask edge along it"
+                vx, vy, x0, y0 = cv2.fitLine(np.c_[xs[sel], ys[sel]].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+                fit_theta = math.atan2(vx, -vy) % math.pi
+                fit_rho = x0 * math.cos(fit_theta) + y0 * math.sin(fit_theta)
+                d_theta = (fit_theta - theta + math.pi / 2) % math.pi - math.pi / 2
+                assert abs(math.degrees(d_theta)) < 0.3
+                if abs(fit_theta - theta) > math.pi / 2:
+                    fit_rho = -fit_rho
+                assert abs(fit_rho - rho) < 1.0
+
+
+def test_keypoints_outside_the_image_keep_their_coordinates(scene):
+    psm, jaw, ecm = scene.state()
+    ecm = ecm.clone()
+    ecm[0, 0] -= 0.5  # swing the camera away: the tool leaves the image on the left
+    r = scene.render(psm, jaw, ecm, silhouettes=False)
+    kp = r.keypoints[0, 0]
+    inside = (kp[:, 0] >= 0) & (kp[:, 0] < 640) & (kp[:, 1] >= 0) & (kp[:, 1] < 480)
+    assert not bool(inside.any())
+    assert bool((kp < 0).any())
+    assert torch.isfinite(kp).all()
+
+
+def _theta(scene, dtype=torch.float64):
+    return scene.theta(*scene.state()).to(dtype)
+
+
+def test_silhouette_gradients_reach_all_ten_parameters_and_match_finite_differences(scene):
+    cam = scene.camera.scaled(0.25)
+    theta0 = _theta(scene)
+    target = render_theta(theta0 + 0.01, cam, sigma=2.0)
+
+    def loss(th):
+        r = render_theta(th, cam, sigma=2.0)
+        return ((r.silhouettes - target.silhouettes) ** 2).sum()
+
+    theta = theta0.clone().requires_grad_(True)
+    loss(theta).backward()
+    grad = theta.grad[0]
+    assert bool((grad.abs() > 0).all()), f"zero gradient for some parameter: {grad}"
+    for i in range(THETA_DIM):
+        eps = 1e-4 if i < 3 else 1e-3
+        d = torch.zeros_like(theta0)
+        d[0, i] = eps
+        fd = (loss(theta0 + d) - loss(theta0 - d)) / (2 * eps)
+        assert float(grad[i]) == pytest.approx(float(fd), rel=0.02, abs=1e-3 * float(grad.abs().max()))
+
+
+def test_keypoint_and_line_gradients_match_finite_differences(scene):
+    cam = scene.camera
+    theta0 = _theta(scene)
+
+    def features(th):
+        r = render_theta(th, cam, silhouettes=False)
+        return torch.cat((r.keypoints.reshape(-1), r.lines.reshape(-1)))
+
+    J = torch.autograd.functional.jacobian(features, theta0)[:, 0]  # (F, 10)
+    for i in range(THETA_DIM):
+        eps = 1e-6
+        d = torch.zeros_like(theta0)
+        d[0, i] = eps
+        fd = (features(theta0 + d) - features(theta0 - d)) / (2 * eps)
+        np.testing.assert_allclose(J[:, i].numpy(), fd.numpy(), rtol=1e-4, atol=1e-4)
+    # the jaw moves only the jaw keypoints
+    moved = J[:, 9].reshape(-1)[: 2 * 2 * len(LND_KEYPOINTS)].reshape(2, -1, 2).abs().sum((0, 2)) > 0
+    assert moved.tolist() == [k.name.startswith("jaw") for k in LND_KEYPOINTS]
+
+
+def test_gradients_reach_the_camera(scene):
+    fx = torch.tensor(219.685, dtype=torch.float64, requires_grad=True)
+    baseline = torch.tensor(0.0055, dtype=torch.float64, requires_grad=True)
+    cam = replace(scene.camera.scaled(0.25), fx=fx, fy=fx, baseline=baseline)
+    r = render_theta(_theta(scene), cam, sigma=1.0)
+    (r.silhouettes.sum() + r.keypoints[:, 1].sum() + r.lines[..., 1].sum()).backward()
+    assert fx.grad is not None and float(fx.grad.abs()) > 0
+    assert baseline.grad is not None and float(baseline.grad.abs()) > 0
+
+
+def test_gradient_descent_recovers_a_perturbed_pose(scene):
+    """5 mm / 5 deg on T_cam_psm and 10 deg on each wrist joint, back to <= 0.5 mm, <= 1 deg."""
+    cam = scene.camera.scaled(0.25)
+    theta_true = _theta(scene, torch.float32)[0]
+    reference = render_theta(theta_true[None], cam)
+    reference.silhouettes = torch.as_tensor(scene.masks(camera=cam) > 0, dtype=torch.float32)
+    g = torch.Generator().manual_seed(1)
+    unit = lambda n: (lambda v: v / v.norm())(torch.randn(n, generator=g))  # noqa: E731
+    start = theta_true.clone()
+    start[:3] += 0.005 * unit(3)
+    start[3:6] += math.radians(5) * unit(3)
+    start[6:9] += math.radians(10) * torch.sign(torch.randn(3, generator=g))
+    # Optimise in units of 1 mm and ~1.15 deg so that one Adam learning rate suits every parameter.
+    scale = torch.tensor([1e-3] * 3 + [2e-2] * 7)
+    z = torch.zeros(THETA_DIM, requires_grad=True)
+    iterations = 300
+    opt = torch.optim.Adam([z], lr=0.3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, iterations, eta_min=0.003)
+    weights = LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
+    for _ in range(iterations):
+        theta = start + scale * z
+        loss = total_loss(render_theta(theta[None], cam), reference, weights).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    with torch.no_grad():
+        T_hat = theta_to_eef((start + scale * z)[None].double())[0]
+        T_true = theta_to_eef(theta_true[None].double())[0]
+        T_start = theta_to_eef(start[None].double())[0]
+    assert float((T_start[:3, 3] - T_true[:3, 3]).norm()) > 0.002  # the start was really off
+    assert float((T_hat[:3, 3] - T_true[:3, 3]).norm()) <= 0.0005
+    assert math.degrees(float(rotation_angle(T_hat[:3, :3].T @ T_true[:3, :3]))) <= 1.0
