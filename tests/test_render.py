@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from dvrkds.camera import StereoCamera, project_points
-from dvrkds.correction import LossWeights, total_loss
+from dvrkds.correction import refine_pose
 from dvrkds.geometry import rotation_angle
 from dvrkds.kinematics import THETA_DIM, theta_to_eef
 from dvrkds.render import hard_masks, rasterize_mask, render_theta
@@ -177,22 +177,11 @@ def test_gradient_descent_recovers_a_perturbed_pose(scene):
     start[:3] += 0.005 * unit(3)
     start[3:6] += math.radians(5) * unit(3)
     start[6:9] += math.radians(10) * torch.sign(torch.randn(3, generator=g))
-    # Optimise in units of 1 mm and ~1.15 deg so that one Adam learning rate suits every parameter.
-    scale = torch.tensor([1e-3] * 3 + [2e-2] * 7)
-    z = torch.zeros(THETA_DIM, requires_grad=True)
-    iterations = 300
-    opt = torch.optim.Adam([z], lr=0.3)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, iterations, eta_min=0.003)
-    weights = LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
-    for _ in range(iterations):
-        theta = start + scale * z
-        loss = total_loss(render_theta(theta[None], cam), reference, weights).sum()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
+    result = refine_pose(start[None], reference, cam, iterations=300)
+    assert result.iterations.tolist() == [300]
+    assert result.history[-1] < 0.1 * result.history[0]
     with torch.no_grad():
-        T_hat = theta_to_eef((start + scale * z)[None].double())[0]
+        T_hat = theta_to_eef(result.theta.double())[0]
         T_true = theta_to_eef(theta_true[None].double())[0]
         T_start = theta_to_eef(start[None].double())[0]
     assert float((T_start[:3, 3] - T_true[:3, 3]).norm()) > 0.002  # the start was really off

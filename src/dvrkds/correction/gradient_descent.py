@@ -1,0 +1,90 @@
+"""Per-frame pose refinement by gradient descent through the renderer (the paper's baseline).
+
+Adam on the self-supervised image loss over the 10 pose parameters. Parameters are optimised in
+scaled units (1 mm for translations, about 1.15 degrees for angles) so that one learning rate
+suits them all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dvrkds.camera.model import StereoCamera
+from dvrkds.correction.losses import LossWeights, total_loss
+from dvrkds.kinematics.parametrization import THETA_DIM
+from dvrkds.render.tool_render import ToolRender, render_theta
+
+#: Optimisation unit of each theta component (m for translations, rad otherwise).
+THETA_STEP_SCALE = (1e-3, 1e-3, 1e-3) + (2e-2,) * 7
+
+
+@dataclass
+class RefineResult:
+    """theta (B, 10) at the end (or when each sample met the stop loss), iterations (B,) used,
+    loss (B,) at that point, and history: the mean loss per iteration."""
+
+    theta: torch.Tensor
+    iterations: torch.Tensor
+    loss: torch.Tensor
+    history: list[float]
+
+
+def refine_pose(
+    theta_init: torch.Tensor,
+    reference: ToolRender,
+    camera: StereoCamera,
+    sides: tuple[str, ...] = ("left", "right"),
+    weights: LossWeights = LossWeights(mask=1.0, keypoints=0.05, shaft=0.5),
+    iterations: int = 100,
+    lr: float = 0.3,
+    sigma: float = 1.0,
+    stop_loss: float | None = None,
+    cosine: bool = True,
+    keypoint_weights: torch.Tensor | None = None,
+    lines_valid: torch.Tensor | None = None,
+) -> RefineResult:
+    """Refine poses so that their renders match reference masks, keypoints and lines.
+
+    Args:
+        theta_init: (B, 10) starting parameters.
+        reference: its silhouettes (B, C, H, W) at `camera`'s resolution, keypoints (B, C, K, 2)
+            and lines (B, C, 2, 2) in the same pixels.
+        stop_loss: a sample stops (its theta is kept) once its loss is <= this value.
+        cosine: anneal the learning rate with a cosine schedule over `iterations`.
+
+    Returns:
+        RefineResult.
+    """
+    B = theta_init.shape[0]
+    scale = torch.tensor(THETA_STEP_SCALE, dtype=theta_init.dtype, device=theta_init.device)
+    start = theta_init.detach()
+    z = torch.zeros(B, THETA_DIM, dtype=theta_init.dtype, device=theta_init.device, requires_grad=True)
+    opt = torch.optim.Adam([z], lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(iterations, 1), eta_min=lr * 0.01) if cosine else None
+    best_theta = start.clone()
+    used = torch.full((B,), iterations, dtype=torch.long)
+    final_loss = torch.full((B,), float("inf"), dtype=theta_init.dtype)
+    active = torch.ones(B, dtype=torch.bool)
+    history: list[float] = []
+    for it in range(iterations + 1):
+        theta = start + scale * z
+        loss = total_loss(render_theta(theta, camera, sides, sigma), reference, weights, keypoint_weights, lines_valid)
+        history.append(float(loss.detach().mean()))
+        with torch.no_grad():
+            current = loss.detach().cpu()
+            best_theta[active] = theta.detach()[active]
+            final_loss[active] = current[active]
+            if stop_loss is not None:
+                done = active & (current <= stop_loss)
+                used[done] = it
+                active &= ~done
+        if it == iterations or not bool(active.any()):
+            break
+        opt.zero_grad()
+        (loss * active.to(loss)).sum().backward()
+        opt.step()
+        if sched is not None:
+            sched.step()
+    return RefineResult(best_theta, used, final_loss, history)
