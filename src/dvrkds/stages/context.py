@@ -32,7 +32,6 @@ import json
 import os
 import sys
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -150,7 +149,7 @@ class StageContext:
 
     # -- progress and item results -----------------------------------------------------------------
     def progress(self, done: int, total: int, label: str = "") -> None:
-        sys.stdout.write(f"dvrkds-progress: {done}/{total} {label}\n".rstrip(" ") + ("" if label else ""))
+        sys.stdout.write(f"dvrkds-progress: {done}/{total} {label}".rstrip() + "\n")
         sys.stdout.flush()
 
     def _report(self, rec: dict) -> None:
@@ -182,6 +181,8 @@ class StageContext:
                     self.item_failed(item.name, _one_line(exc))
                 self.progress(n, total, item.name)
             return results
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
         with ProcessPoolExecutor(max_workers=min(jobs, total)) as pool:
             futs = {pool.submit(fn, item): item for item in self.items}
             for n, fut in enumerate(as_completed(futs), 1):

@@ -46,6 +46,8 @@ class Graph:
             if nxt in seen:
                 cyc = path[seen[nxt]:]
                 cyc.reverse()  # report in data-flow order: producer -> consumer
+                k = cyc.index(min(cyc, key=self.names.index))  # start at the first stage of the file
+                cyc = cyc[k:] + cyc[:k]
                 return cyc + [cyc[0]]
             seen[nxt] = len(path)
             path.append(nxt)

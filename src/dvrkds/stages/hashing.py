@@ -53,7 +53,7 @@ def file_md5(path: str | os.PathLike) -> str:
 
 
 def _skip(name: str) -> bool:
-    return any(m in name for m in TEMP_MARKERS)
+    return ".dvrkds-" in name and any(m in name for m in TEMP_MARKERS)
 
 
 def walk_stats(top: str) -> list[tuple[str, int, int, int]]:
@@ -83,6 +83,33 @@ def walk_stats(top: str) -> list[tuple[str, int, int, int]]:
     return out
 
 
+def walk_tree(top: str) -> tuple[list[tuple[str, int, int, int]], dict[str, list[tuple[str, int, int, int]]]]:
+    """`walk_stats(top)`, and the same grouped by sub-directory of `top` (relative to it), in one pass."""
+    files: list[tuple[str, int, int, int]] = []
+    children: dict[str, list[tuple[str, int, int, int]]] = {}
+    try:
+        it = os.scandir(top)
+    except (FileNotFoundError, NotADirectoryError):
+        return [], {}
+    with it:
+        for e in it:
+            if _skip(e.name):
+                continue
+            try:
+                if e.is_dir():
+                    children[e.name] = walk_stats(e.path)
+                    continue
+                st = e.stat()
+            except FileNotFoundError:
+                continue
+            files.append((e.name, st.st_size, st.st_mtime_ns, st.st_ino))
+    for name, lst in children.items():
+        pre = name + "/"
+        files.extend([(pre + r, s, m, i) for r, s, m, i in lst])
+    files.sort()
+    return files, children
+
+
 def dir_md5(entries: list[tuple[str, str]]) -> str:
     """`<md5>.dir` of sorted (relpath, md5) pairs (DVC's .dir object layout)."""
     body = json.dumps([{"md5": m, "relpath": r} for r, m in entries], sort_keys=True)
@@ -107,6 +134,7 @@ class Hasher:
         self._memo: dict[str, HashInfo | None] = {}
         self._walks: dict[str, list[tuple[str, int, int, int]]] = {}
         self._walk_index: dict[str, dict] = {}
+        self._fresh: dict[str, tuple[int, int, int, str]] = {}  # files read by this instance
         self.stats = {"files_hashed": 0, "bytes_hashed": 0, "files_statted": 0}
 
     # -- state files -------------------------------------------------------------------------------
@@ -173,31 +201,19 @@ class Hasher:
 
     def _walk(self, path: str) -> list[tuple[str, int, int, int]]:
         # Reuse the walk of an enclosing directory when one was already done in this command.
-        for k in self._walks:
+        for k, children in self._walk_index.items():
             if path.startswith(k + "/"):
-                rest = path[len(k) + 1 :]
-                first, _, deeper = rest.partition("/")
-                sub = self._children(k).get(first, [])
+                first, _, deeper = path[len(k) + 1 :].partition("/")
+                sub = children.get(first, [])
                 if deeper:
                     pre = deeper + "/"
                     sub = [(r[len(pre) :], s, m, i) for r, s, m, i in sub if r.startswith(pre)]
                 return sub
-        entries = walk_stats(self.abspath(path))
+        entries, children = walk_tree(self.abspath(path))
         self.stats["files_statted"] += len(entries)
         self._walks[path] = entries
+        self._walk_index[path] = children
         return entries
-
-    def _children(self, k: str) -> dict[str, list[tuple[str, int, int, int]]]:
-        """The walk of `k` grouped by first path component, relpaths made relative to that component."""
-        idx = self._walk_index.get(k)
-        if idx is None:
-            idx = {}
-            for r, s, m, i in self._walks[k]:
-                first, _, rest = r.partition("/")
-                if rest:
-                    idx.setdefault(first, []).append((rest, s, m, i))
-            self._walk_index[k] = idx
-        return idx
 
     def _hash(self, path: str) -> HashInfo | None:
         ap = self.abspath(path)
@@ -212,12 +228,12 @@ class Hasher:
             hit = pstate.get(path)
             if hit and hit[0] == sig:
                 return HashInfo(hit[1], hit[2], None)
-            md5 = self._read(ap, st.st_size)
+            md5 = self._read(ap, st.st_size, path, st.st_mtime_ns, st.st_ino)
             pstate[path] = [sig, md5, st.st_size]
             self._dirty_paths = True
             return HashInfo(md5, st.st_size, None)
         entries = self._walk(path)
-        sig = hashlib.md5("\n".join(f"{r}\0{s}\0{m}\0{i}" for r, s, m, i in entries).encode()).hexdigest()
+        sig = hashlib.md5(repr(entries).encode()).hexdigest()
         hit = pstate.get(path)
         if hit and hit[0] == sig:
             return HashInfo(hit[1], hit[2], hit[3])
@@ -230,7 +246,7 @@ class Hasher:
             if fhit and fhit[0] == s and fhit[1] == m and fhit[2] == i:
                 md5 = fhit[3]
             else:
-                md5 = self._read(os.path.join(ap, r), s)
+                md5 = self._read(os.path.join(ap, r), s, key, m, i)
                 fstate[key] = [s, m, i, md5]
                 self._dirty_files = True
             pairs.append((r, md5))
@@ -240,7 +256,12 @@ class Hasher:
         self._dirty_paths = True
         return info
 
-    def _read(self, ap: str, size: int) -> str:
+    def _read(self, ap: str, size: int, key: str, mtime_ns: int, ino: int) -> str:
+        fresh = self._fresh.get(key)
+        if fresh is not None and fresh[:3] == (size, mtime_ns, ino):
+            return fresh[3]  # the same file seen both as a dep and inside a dep directory
         self.stats["files_hashed"] += 1
         self.stats["bytes_hashed"] += size
-        return file_md5(ap)
+        md5 = file_md5(ap)
+        self._fresh[key] = (size, mtime_ns, ino, md5)
+        return md5

@@ -35,9 +35,10 @@ import yaml
 
 from dvrkds.errors import InputError
 from dvrkds.stages.hashing import TEMP_MARKERS
-from dvrkds.stages.spec import Pipeline, Stage, norm_path, overlaps
+from dvrkds.stages.spec import Pipeline, Stage, norm_path, overlaps, safe_load
 
 NAME_FIELDS = ("trajectory", "name", "id")
+_MANIFESTS: dict[tuple, list[tuple[str, dict]]] = {}
 
 
 @dataclass
@@ -107,10 +108,22 @@ def _records(pipeline: Pipeline, stage: Stage) -> list[tuple[str, dict]]:
         names = sorted(e.name for e in os.scandir(d) if not e.name.startswith(".") and not any(m in e.name for m in TEMP_MARKERS))
         return [(_check_name(n, stage, it.dir), {}) for n in names]
     mpath = root / it.manifest
-    if not mpath.exists():
-        return []
     try:
-        data = yaml.safe_load(mpath.read_text(encoding="utf-8"))
+        st = os.stat(mpath)
+    except FileNotFoundError:
+        return []
+    memo_key = (str(mpath), it.key, it.name, st.st_size, st.st_mtime_ns, st.st_ino)
+    if memo_key in _MANIFESTS:
+        return _MANIFESTS[memo_key]
+    out = _parse_manifest(mpath, it, stage)
+    _MANIFESTS.clear()  # keep one: stages of one pipeline share their manifest
+    _MANIFESTS[memo_key] = out
+    return out
+
+
+def _parse_manifest(mpath: Path, it, stage: Stage) -> list[tuple[str, dict]]:
+    try:
+        data = safe_load(mpath.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise InputError(f"{it.manifest}: not valid YAML ({exc})") from None
     if it.key:

@@ -20,6 +20,7 @@ from typing import Any, Callable
 import yaml
 
 from dvrkds.errors import InputError
+from dvrkds.stages.spec import safe_dump, safe_load
 
 LOCK_FILE = "stages.lock"
 RUN_LOCK = ".dvrkds/run.lock"
@@ -29,11 +30,48 @@ class LockfileError(InputError):
     """stages.lock cannot be read."""
 
 
+LOCK_CACHE = ".dvrkds/state/lock.json"  # the parsed stages.lock, keyed by its stat: JSON loads ~10x faster
+
+
+def _sig(path: Path) -> list[int] | None:
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return [st.st_size, st.st_mtime_ns, st.st_ino]
+
+
+def _write_cache(root: Path, sig: list[int] | None, stages: dict) -> None:
+    if sig is None:
+        return
+    try:
+        text = json.dumps({"sig": sig, "stages": stages}, separators=(",", ":"))
+        if json.loads(text)["stages"] != stages:  # only exact round trips (no dates, int keys, ...)
+            return
+        cache = Path(root) / LOCK_CACHE
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(f".lock.json.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, cache)
+    except (OSError, TypeError, ValueError):
+        pass
+
+
 def read_lock(root: Path) -> dict[str, dict]:
     path = Path(root) / LOCK_FILE
+    sig = _sig(path)
+    if sig is None:
+        return {}
+    try:
+        with open(Path(root) / LOCK_CACHE, encoding="utf-8") as fh:
+            cached = json.load(fh)
+        if cached.get("sig") == sig:
+            return cached["stages"]
+    except (OSError, ValueError, KeyError, AttributeError):
+        pass
     try:
         with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+            data = safe_load(fh)
     except FileNotFoundError:
         return {}
     except yaml.YAMLError as exc:
@@ -42,7 +80,9 @@ def read_lock(root: Path) -> dict[str, dict]:
         return {}
     if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):
         raise LockfileError(f"{LOCK_FILE}: unexpected layout; delete it to re-run every stage")
-    return data.get("stages") or {}
+    stages = data.get("stages") or {}
+    _write_cache(root, sig, stages)
+    return stages
 
 
 def _sorted_entry(entry: dict) -> dict:
@@ -57,13 +97,14 @@ def write_lock(root: Path, stages: dict[str, dict]) -> None:
     """Write stages.lock atomically: a temporary sibling, fsync, rename."""
     path = Path(root) / LOCK_FILE
     body = {"schema": "2.0", "stages": {k: _sorted_entry(v) for k, v in sorted(stages.items())}}
-    text = yaml.safe_dump(body, sort_keys=True, default_flow_style=False, allow_unicode=True, width=120)
+    text = safe_dump(body, sort_keys=True, default_flow_style=False, allow_unicode=True, width=120)
     tmp = path.with_name(f".{LOCK_FILE}.{os.getpid()}.tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+    _write_cache(root, _sig(path), body["stages"])
 
 
 def update_lock(root: Path, name: str, entry: dict | None) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import queue
@@ -176,11 +175,24 @@ def dry_lines(p: Plan) -> list[str]:
 
 # -- execution -------------------------------------------------------------------------------------
 
-def _pdeathsig() -> None:  # runs in the child between fork and exec
+# Each stage's command runs under this supervisor, the leader of the stage's own process group: when the
+# engine dies, however it dies (kill -9 included), the supervisor sees its parent change and kills the
+# whole group, so no orphaned stage process writes on after its run is gone.
+SUPERVISOR = """
+import os, signal, subprocess, sys
+ppid = os.getppid()
+signal.signal(signal.SIGTERM, lambda *a: None)  # the engine signals the whole group; the shell handles it
+signal.signal(signal.SIGINT, lambda *a: None)
+p = subprocess.Popen(["/bin/sh", "-c", sys.argv[1]])
+while True:
     try:
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the engine, even on kill -9
-    except Exception:  # noqa: BLE001
-        pass
+        rc = p.wait(timeout=0.2)
+        break
+    except subprocess.TimeoutExpired:
+        if os.getppid() != ppid:
+            os.killpg(0, signal.SIGKILL)
+sys.exit(rc if rc >= 0 else 128 - rc)
+"""
 
 
 @dataclass
@@ -195,6 +207,7 @@ class Job:
     report: Path | None = None
     start: float = 0.0
     reader: threading.Thread | None = None
+    env: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -293,8 +306,8 @@ class Runner:
         logf.flush()
         job.start = time.time()
         job.proc = subprocess.Popen(
-            st.cmd, shell=True, cwd=self.root, env=job.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, process_group=0, preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
+            [sys.executable, "-c", SUPERVISOR, st.cmd], cwd=self.root, env=job.env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, process_group=0,
         )
 
         def read() -> None:
@@ -396,7 +409,8 @@ class Runner:
             items = {}
             for item in v.items:
                 if item.name in done_items:
-                    rec = {"deps": v.item_deps[item.name], "outs": {o: (self.hasher.hash(o) or None) and self.hasher.hash(o).md5 for o in item.outs}}
+                    hashes = {o: self.hasher.hash(o) for o in item.outs}
+                    rec = {"deps": v.item_deps[item.name], "outs": {o: h.md5 if h else None for o, h in hashes.items()}}
                     if item.record_md5:
                         rec["record"] = item.record_md5
                     items[item.name] = rec
@@ -491,6 +505,12 @@ class Runner:
                         state[n] = "done"
                         res.skipped.append(n)
                         self.say(f"{n}: {'frozen' if v.frozen else 'up to date'}")
+                        continue
+                    if not v.runnable:  # only items that cannot run (a missing dep): fail them, run nothing
+                        state[n] = "done"
+                        res.failed_items[n] = dict(v.bad_items)
+                        for item, msg in v.bad_items.items():
+                            self.say(f"FAILED {n} item {item}: {msg}")
                         continue
                     job = self._prepare(pipeline, pipeline.stages[n], v)
                     extra = f" [{len(job.item_outs)} of {len(v.items)} items]" if v.items is not None else ""

@@ -26,6 +26,17 @@ STAGE_KEYS = {"cmd", "deps", "params", "outs", "metrics", "plots", "desc", "froz
 OUT_FLAGS = {"persist", "cache", "desc", "push", "remote"}
 ITEM_KEYS = {"manifest", "key", "name", "dir", "deps", "outs"}
 _MISSING = object()
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C loader: stages.lock can be long
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def safe_load(stream):
+    """yaml.safe_load with the C loader when available (never constructs arbitrary objects)."""
+    return yaml.load(stream, Loader=_LOADER)
+
+
+def safe_dump(data, **kw) -> str:
+    return yaml.dump(data, Dumper=_DUMPER, **kw)
 
 
 class SpecError(InputError):
@@ -142,7 +153,7 @@ def parse_overrides(pairs: list[str], params: dict[str, dict]) -> dict[str, dict
         if lookup(params[pfile], key, None) is None and not _has_key(params[pfile], key):
             raise InputError(f"--set {pair}: {pfile} has no key {key}")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
+            value = safe_load(raw) if raw.strip() else ""
         except yaml.YAMLError:
             value = raw
         out.setdefault(pfile, {})[key] = value
@@ -160,7 +171,7 @@ def _has_key(data: Any, dotted: str) -> bool:
 def _load_yaml(path: Path, what: str) -> Any:
     try:
         with open(path, encoding="utf-8") as fh:
-            return yaml.safe_load(fh)
+            return safe_load(fh)
     except FileNotFoundError:
         raise SpecError(f"{path}: {what} not found") from None
     except yaml.YAMLError as exc:

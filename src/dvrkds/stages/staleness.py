@@ -35,7 +35,17 @@ class Verdict:
     stale_items: dict[str, str] = field(default_factory=dict)  # name -> first reason
     bad_items: dict[str, str] = field(default_factory=dict)  # name -> why it cannot run (missing dep)
     removed_items: list[str] = field(default_factory=list)
+    stage_level: bool = False  # stale for a reason other than its items
     item_deps: dict[str, dict[str, str | None]] = field(default_factory=dict)  # name -> {path: md5}
+
+    @property
+    def runnable(self) -> bool:
+        """Whether running the command can do anything (not only items that cannot run)."""
+        if not self.stale:
+            return False
+        if self.items is None or self.stage_level or self.removed_items:
+            return True
+        return any(n not in self.bad_items for n in self.stale_items)
 
     def summary(self) -> str:
         if self.frozen:
@@ -74,6 +84,8 @@ def check_stage(
 
     for d in stage.deps:
         v.deps[d] = hasher.hash(d)
+    for o in couts:
+        hasher.hash(o)  # one walk of the container; per-item outs are then read from it
 
     whole = []  # reasons that make every item stale
     if force:
@@ -83,6 +95,8 @@ def check_stage(
     else:
         if stage.always_changed:
             whole.append("always changed")
+        elif not stage.deps and not stage.params:
+            whole.append("always changed (no deps: a DVC callback stage)")
         if lock_entry.get("cmd") != stage.cmd:
             whole.append("changed cmd")
         locked = _lock_paths(lock_entry.get("deps"))
@@ -128,6 +142,7 @@ def check_stage(
             elif louts[o] != now:
                 reasons.append(f"changed out {o}")
 
+    v.stage_level = bool(reasons)
     if per_item:
         _check_items(pipeline, stage, lock_entry, hasher, v, bool(whole))
 
