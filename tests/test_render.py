@@ -27,8 +27,8 @@ def _poses(scene, n=4, seed=0):
     """n in-view configurations around the default one: (psm_q, jaw, ecm_q) float64 tensors."""
     rng = np.random.default_rng(seed)
     psm_q, jaw, ecm_q = scene.state()
-    psm = psm_q.repeat(n, 1) + torch.as_tensor(rng.uniform(-1, 1, (n, 6)) * [0.1, 0.1, 0.01, 0.8, 0.5, 0.5])
-    ecm = ecm_q.repeat(n, 1) + torch.as_tensor(rng.uniform(-1, 1, (n, 4)) * [0.05, 0.05, 0.005, 0.3])
+    psm = psm_q.repeat(n, 1) + torch.as_tensor([0, 0, 0.01, 0, 0, 0]) + torch.as_tensor(rng.uniform(-1, 1, (n, 6)) * [0.03, 0.03, 0.01, 0.8, 0.5, 0.5])
+    ecm = ecm_q.repeat(n, 1) + torch.as_tensor(rng.uniform(-1, 1, (n, 4)) * [0.02, 0.02, 0.005, 0.2])
     return psm, torch.as_tensor(rng.uniform(0.0, 1.0, n)), ecm
 
 
@@ -73,9 +73,12 @@ def test_exact_capsule_masks_agree_with_the_triangle_mesh(scene):
 
 
 def test_shaft_lines_lie_on_the_edges_of_the_rendered_mask(scene):
+    # Masks at 4x the resolution, so that pixel quantisation of the edges stays far below the
+    # tolerances (0.3 deg, 1 px of the 640x480 image).
+    fine = scene.camera.scaled(4.0)
     psm, jaw, ecm = _poses(scene, 3, seed=2)
-    r = scene.render(psm, jaw, ecm, silhouettes=False, dtype=torch.float64)
-    masks = scene.masks(psm, jaw, ecm)
+    r = scene.render(psm, jaw, ecm, camera=fine, silhouettes=False, dtype=torch.float64)
+    masks = scene.masks(psm, jaw, ecm, camera=fine)
     H, W = masks.shape[-2:]
     ys, xs = np.mgrid[0:H, 0:W]
     for b in range(3):
@@ -85,17 +88,18 @@ def test_shaft_lines_lie_on_the_edges_of_the_rendered_mask(scene):
             for theta, rho in r.lines[b, c].numpy():
                 dist = np.abs(xs * math.cos(theta) + ys * math.sin(theta) - rho)
                 # edge pixels near the line, away from the wrist (the shaft end keypoint)
-                far = np.hypot(xs - kp[0, 0], ys - kp[0, 1]) > 40
-                sel = edges & (dist < 3) & far
-                assert sel.sum() > 100, "the predicted edge has no mask edge along it"
-                vx, vy, x0, y0 = cv2.fitLine(np.c_[xs[sel], ys[sel]].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+                far = np.hypot(xs - kp[0, 0], ys - kp[0, 1]) > 200
+                border = (xs > 20) & (xs < W - 21) & (ys > 20) & (ys < H - 21)
+                sel = edges & (dist < 8) & far & border
+                assert sel.sum() > 200, "the predicted edge has no mask edge along it"
+                vx, vy, x0, y0 = cv2.fitLine(np.c_[xs[sel], ys[sel]].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
                 fit_theta = math.atan2(vx, -vy) % math.pi
                 fit_rho = x0 * math.cos(fit_theta) + y0 * math.sin(fit_theta)
                 d_theta = (fit_theta - theta + math.pi / 2) % math.pi - math.pi / 2
                 assert abs(math.degrees(d_theta)) < 0.3
                 if abs(fit_theta - theta) > math.pi / 2:
                     fit_rho = -fit_rho
-                assert abs(fit_rho - rho) < 1.0
+                assert abs(fit_rho - rho) / 4.0 < 1.0
 
 
 def test_keypoints_outside_the_image_keep_their_coordinates(scene):

@@ -24,29 +24,34 @@ _INSET_PX = 0.5
 
 def inset_polygon(poly: np.ndarray, delta: float = _INSET_PX) -> np.ndarray:
     """Move every edge of a convex (M, 2) polygon inwards by delta pixels (either winding)."""
-    e = np.roll(poly, -1, axis=0) - poly
-    area2 = (poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]).sum()
+    m = len(poly)
+    nxt = np.r_[1:m, 0]
+    prv = np.r_[m - 1, 0:m - 1]
+    e = poly[nxt] - poly
+    area2 = (poly[:, 0] * poly[nxt, 1] - poly[nxt, 0] * poly[:, 1]).sum()
     n = np.stack((-e[:, 1], e[:, 0]), axis=-1) * (1.0 if area2 >= 0 else -1.0)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    n_prev = np.roll(n, 1, axis=0)
+    n /= np.maximum(np.sqrt((n * n).sum(-1, keepdims=True)), 1e-12)
+    n_prev = n[prv]
     denom = np.maximum(1.0 + (n * n_prev).sum(-1, keepdims=True), 1e-3)
     return poly + delta * (n + n_prev) / denom
 
 
-def sphere_outline(centre: np.ndarray, radius: float, samples: int = 48) -> np.ndarray:
-    """(3,) sphere centre (camera frame, eye at the origin) -> (samples, 3) points of the circle where
-    the tangent cone from the eye touches the sphere; they project onto the sphere's image ellipse."""
-    dist2 = float(centre @ centre)
-    k = max(1.0 - radius * radius / dist2, 1e-9)
-    c = centre * k
-    rho = radius * np.sqrt(k)
-    axis = centre / np.sqrt(dist2)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+def sphere_outlines(centres: np.ndarray, radii: np.ndarray, samples: int = 48) -> np.ndarray:
+    """(S, 3) sphere centres (camera frame, eye at the origin) and (S,) radii -> (S, samples, 3)
+    points of the circles where the tangent cones from the eye touch the spheres; they project
+    onto the spheres' image ellipses."""
+    dist2 = (centres * centres).sum(-1, keepdims=True)
+    k = np.maximum(1.0 - (radii[:, None] ** 2) / dist2, 1e-9)
+    c = centres * k
+    rho = radii[:, None] * np.sqrt(k)
+    axis = centres / np.sqrt(dist2)
+    helper = np.where(np.abs(axis[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
     e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
     e2 = np.cross(axis, e1)
     phi = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    return c + rho * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    ring = np.cos(phi)[None, :, None] * e1[:, None] + np.sin(phi)[None, :, None] * e2[:, None]
+    return c[:, None] + rho[:, :, None] * ring
 
 
 def capsule_polygons(
@@ -64,15 +69,14 @@ def capsule_polygons(
     Returns:
         P arrays (M, 2) of hull vertices (pixels).
     """
+    if len(radii) == 0:
+        return []
     eye = camera.eye_offsets((side,))[0]
-    polys = []
-    for (a, b), r in zip(endpoints - eye, radii):
-        pts = np.concatenate((sphere_outline(a, r, samples), sphere_outline(b, r, samples)))
-        z = np.maximum(pts[:, 2], 1e-4)
-        px = np.stack((camera.fx * pts[:, 0] / z + camera.cx, camera.fy * pts[:, 1] / z + camera.cy), axis=-1)
-        hull = cv2.convexHull(px.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-        polys.append(hull)
-    return polys
+    P = len(radii)
+    pts = sphere_outlines((endpoints - eye).reshape(-1, 3), np.repeat(radii, 2), samples).reshape(P, 2 * samples, 3)
+    z = np.maximum(pts[..., 2], 1e-4)
+    px = np.stack((camera.fx * pts[..., 0] / z + camera.cx, camera.fy * pts[..., 1] / z + camera.cy), axis=-1)
+    return [cv2.convexHull(p.astype(np.float32)).reshape(-1, 2).astype(np.float64) for p in px]
 
 
 def rasterize_capsules(endpoints: np.ndarray, radii: np.ndarray, camera: StereoCamera, side: str = "left") -> np.ndarray:
@@ -163,10 +167,51 @@ def shade(
         gain = np.clip((light_falloff_m / centroid[:, 2]) ** 2, 0.0, 1.5)
     colors = face_colors[keep] * ((ambient + diffuse * n_dot_l) * gain)[:, None]
     colors = colors + 255.0 * (specular * r_dot_v**shin * gain)[:, None]
-    colors = np.clip(colors, 0, 255).astype(np.uint8)
-    tri = np.round(px[faces[keep]] * _SCALE).astype(np.int32)
-    for i in np.argsort(-centroid[:, 2]):
-        c = colors[i]
-        cv2.fillConvexPoly(image, tri[i], (int(c[0]), int(c[1]), int(c[2])), cv2.LINE_8, _SHIFT)
-        cv2.fillConvexPoly(mask, tri[i], 255, cv2.LINE_8, _SHIFT)
+    order = np.argsort(-centroid[:, 2])
+    tri = np.round(px[faces[keep]] * _SCALE).astype(np.int32)[order]
+    # skip triangles entirely outside the image
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    inside = (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < W * _SCALE) & (lo[:, 1] < H * _SCALE)
+    colors = np.clip(colors, 0, 255).astype(np.uint8)[order][inside].tolist()
+    fill = cv2.fillConvexPoly
+    for t, c in zip(tri[inside], colors):
+        fill(image, t, c, cv2.LINE_8, _SHIFT)
+        fill(mask, t, 255, cv2.LINE_8, _SHIFT)
     return image, mask
+
+
+def capsule_ray_depth(endpoints: np.ndarray, radii: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """Distance along each ray (from the origin) to its first hit with any capsule.
+
+    Args:
+        endpoints: (P, 2, 3) capsule segments in the ray frame; radii: (P,).
+        rays: (N, 3) unit directions.
+
+    Returns:
+        (N,) distance (m), inf where the ray misses every capsule.
+    """
+    if len(radii) == 0 or len(rays) == 0:
+        return np.full(len(rays), np.inf)
+    a, b = endpoints[:, 0], endpoints[:, 1]  # (P, 3)
+    r2 = (radii * radii)[None]
+    best = np.full((len(rays), len(radii)), np.inf)
+    for c in (a, b):  # end spheres
+        dc = rays @ c.T  # (N, P)
+        disc = dc * dc - ((c * c).sum(-1) - r2)
+        t = dc - np.sqrt(np.maximum(disc, 0.0))
+        best = np.where((disc >= 0) & (t > 0), np.minimum(best, t), best)
+    axis = b - a
+    length = np.maximum(np.linalg.norm(axis, axis=-1), 1e-12)
+    u = axis / length[:, None]
+    du = rays @ u.T
+    da = rays @ a.T
+    au = (a * u).sum(-1)[None]
+    A = np.maximum(1.0 - du * du, 1e-12)
+    B = -2.0 * (da - du * au)
+    C = (a * a).sum(-1)[None] - au * au - r2
+    disc = B * B - 4 * A * C
+    t = (-B - np.sqrt(np.maximum(disc, 0.0))) / (2 * A)
+    s = t * du - au
+    ok = (disc >= 0) & (t > 0) & (s >= 0) & (s <= length[None])
+    best = np.where(ok, np.minimum(best, t), best)
+    return best.min(axis=1)

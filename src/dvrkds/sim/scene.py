@@ -27,9 +27,9 @@ DEFAULT_JAW = 0.5
 
 
 def psm_base_for_view(
-    wrist_in_ecm: tuple[float, float, float] = (0.005, -0.004, -0.1607),
+    wrist_in_ecm: tuple[float, float, float] = (0.002, 0.010, -0.1607),
     tilt_deg: float = 65.0,
-    heading_deg: float = 30.0,
+    heading_deg: float = 70.0,
     insertion: float = DEFAULT_PSM_Q[2],
 ) -> np.ndarray:
     """T_ecm_psm placing the PSM so that, at zero yaw/pitch and the given insertion, its wrist is at

@@ -1,0 +1,128 @@
+"""Rig calibration files beside the camera pair in calib/<set>/ (DESIGN.md section 2).
+
+registration.yaml: the base-to-base transform T_ecm_psm (PSM RCM frame in the ECM RCM frame)
+and the camera offset T_ecmtip_cam (rectified left camera, OpenCV convention, in the ECM tip's
+dVRK camera frame), plus the instrument name.
+
+tracker.yaml: the optical tracker's calibration: T_marker_cam (the camera in the frame of the
+marker fixed on the endoscope: the marker-to-camera hand-eye) and, per jaw marker, T_marker_jaw
+(the jaw frame in its marker's frame), with the tracker tool names used in the topics.
+
+Matrices are written as {rows: 4, cols: 4, data: [16 row-major values]} in metres, like the ROS
+camera_calibration files.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from dvrkds.errors import CalibrationError
+from dvrkds.kinematics.tables import TOOLS
+
+
+def _matrix_dict(T: np.ndarray) -> dict:
+    return {"rows": 4, "cols": 4, "data": [float(x) for x in np.asarray(T, dtype=np.float64).reshape(-1)]}
+
+
+def _read_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise CalibrationError(f"{path}: file not found; write it or point the stage at the right calibration set")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise CalibrationError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{path}: expected a YAML mapping at the top level")
+    return data
+
+
+def _rigid(data: dict, key: str, path: Path) -> np.ndarray:
+    node = data
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise CalibrationError(f"{path}: missing field '{key}'")
+        node = node[part]
+    if not isinstance(node, dict) or "data" not in node:
+        raise CalibrationError(f"{path}: field '{key}' must be a mapping with rows, cols and data")
+    try:
+        values = np.array(node["data"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{path}: field '{key}.data' must hold numbers") from None
+    if node.get("rows", 4) != 4 or node.get("cols", 4) != 4 or values.size != 16:
+        raise CalibrationError(f"{path}: field '{key}' must be a 4x4 matrix (16 values), got {values.size}")
+    T = values.reshape(4, 4)
+    if not np.all(np.isfinite(T)):
+        raise CalibrationError(f"{path}: field '{key}' holds non-finite values")
+    R = T[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
+        raise CalibrationError(f"{path}: field '{key}' rotation is not orthonormal (R R^T != I or det < 0)")
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise CalibrationError(f"{path}: field '{key}' last row must be 0 0 0 1")
+    return T
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Base-to-base and camera offset of one calibration set."""
+
+    T_ecm_psm: np.ndarray
+    T_ecmtip_cam: np.ndarray
+    tool: str = "LARGE_NEEDLE_DRIVER_400006"
+
+    def write(self, path: str | os.PathLike) -> None:
+        header = "# dvrkds registration (metres; 4x4 row-major)\n"
+        body = {
+            "tool": self.tool,
+            "T_ecm_psm": _matrix_dict(self.T_ecm_psm),
+            "T_ecmtip_cam": _matrix_dict(self.T_ecmtip_cam),
+        }
+        _atomic_write(Path(path), header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None))
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> "Registration":
+        path = Path(path)
+        data = _read_yaml(path)
+        tool = data.get("tool", "LARGE_NEEDLE_DRIVER_400006")
+        if tool not in TOOLS:
+            raise CalibrationError(f"{path}: unknown tool '{tool}'; known: {', '.join(TOOLS)}")
+        return cls(_rigid(data, "T_ecm_psm", path), _rigid(data, "T_ecmtip_cam", path), tool)
+
+
+@dataclass(frozen=True)
+class TrackerCalibration:
+    """MicronTracker calibration: marker-to-camera hand-eye and marker-to-jaw offsets."""
+
+    T_marker_cam: np.ndarray
+    T_marker_jaw: dict[str, np.ndarray]  # 'jaw_1', 'jaw_2'
+    tools: dict[str, str]  # role -> tracker tool name: ecm, jaw_1, jaw_2
+
+    def write(self, path: str | os.PathLike) -> None:
+        header = "# dvrkds tracker calibration (metres; 4x4 row-major)\n"
+        body = {
+            "tools": dict(self.tools),
+            "T_marker_cam": _matrix_dict(self.T_marker_cam),
+            "T_marker_jaw": {k: _matrix_dict(v) for k, v in self.T_marker_jaw.items()},
+        }
+        _atomic_write(Path(path), header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None))
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> "TrackerCalibration":
+        path = Path(path)
+        data = _read_yaml(path)
+        tools = data.get("tools", {"ecm": "ecm_tip", "jaw_1": "jaw_1", "jaw_2": "jaw_2"})
+        if not isinstance(tools, dict) or set(tools) != {"ecm", "jaw_1", "jaw_2"}:
+            raise CalibrationError(f"{path}: field 'tools' must map ecm, jaw_1 and jaw_2 to tracker tool names")
+        jaws = {k: _rigid(data, f"T_marker_jaw.{k}", path) for k in ("jaw_1", "jaw_2")}
+        return cls(_rigid(data, "T_marker_cam", path), jaws, {k: str(v) for k, v in tools.items()})

@@ -1,0 +1,140 @@
+"""Endoscope images as a real stereo endoscope records them.
+
+Per camera: the scenario's board seen through a homography, occluders and the instrument
+Phong-shaded with per-pixel occlusion between them, the endoscope's light falloff, then the
+rectified image is distorted into the raw (unrectified) image with the true calibration, blurred
+slightly and given sensor noise. The rectified visible-tool mask is returned as ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dvrkds.camera.calibration import StereoCalibration
+from dvrkds.render.hard import capsule_ray_depth, rasterize_capsules, shade
+from dvrkds.sim.scenarios import ScenarioLayout, board_homography
+from dvrkds.tool import LND_CAPSULES, place_capsule_meshes
+
+_SEGMENTS, _RINGS = 16, 3
+_OCC_SEGMENTS, _OCC_RINGS = 8, 2
+
+
+@dataclass
+class CameraFrame:
+    """One rendered camera image: raw (H, W, 3) BGR uint8 as recorded, and the rectified truth
+    mask (H, W) uint8 of the visible instrument."""
+
+    raw: np.ndarray
+    mask: np.ndarray
+
+
+class StereoImager:
+    """Renders raw stereo images of a scenario with a true camera.
+
+    Args:
+        layout: the scenario.
+        calibration: the TRUE stereo calibration (raw intrinsics, distortion, rectification).
+        rng: noise source.
+        noise_std: sensor noise (grey levels).
+        blur_sigma: optical blur (px).
+    """
+
+    def __init__(self, layout: ScenarioLayout, calibration: StereoCalibration, rng: np.random.Generator,
+                 noise_std: float = 3.0, blur_sigma: float = 0.7) -> None:
+        self.layout = layout
+        self.calibration = calibration
+        self.camera = calibration.to_stereo_camera()
+        self.rng = rng
+        self.blur_sigma = blur_sigma
+        H, W = self.camera.height, self.camera.width
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        r2 = ((xx - W / 2) ** 2 + (yy - H / 2) ** 2) / (0.5 * (W * W + H * H) / 4)
+        # endoscope light falloff as a uint8 gain (value / 200), applied with one saturating multiply
+        gain = np.clip(1.1 - 0.35 * r2, 0.3, 1.1)
+        self._vignette = np.repeat(np.round(gain * 200).astype(np.uint8)[..., None], 3, axis=-1)
+        # sensor noise banks, split into positive and negative parts for saturating uint8 adds
+        self._noise = []
+        for _ in range(6):
+            n = np.clip(np.round(rng.normal(0, noise_std, (H + 16, W + 16, 3))), -255, 255)
+            self._noise.append((np.clip(n, 0, None).astype(np.uint8), np.clip(-n, 0, None).astype(np.uint8)))
+        self._maps = {side: calibration.distortion_maps(side, cv2.CV_16SC2) for side in ("left", "right")}
+        self._rays = {}
+        tool_radii = np.array([c.radius for c in LND_CAPSULES])
+        self._tool_radii = tool_radii
+        self._tool_colors = np.array([c.color for c in LND_CAPSULES], np.float64)
+        self._tool_shininess = np.array([c.shininess for c in LND_CAPSULES], np.float64)
+
+    def _ray_grid(self) -> np.ndarray:
+        if "grid" not in self._rays:
+            cam = self.camera
+            v, u = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
+            d = np.stack(((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)), axis=-1)
+            self._rays["grid"] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return self._rays["grid"]
+
+    def occluder_capsules(self, T_cam_world: np.ndarray, T_cam_yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All occluders in the left camera frame: endpoints (P, 2, 3), radii (P,), colours (P, 3)."""
+        ends, radii, colors = [], [], []
+        for occ in self.layout.occluders:
+            T = T_cam_world if occ.frame == "world" else T_cam_yaw
+            e = occ.endpoints @ T[:3, :3].T + T[:3, 3]
+            ends.append(e)
+            radii.append(occ.radii)
+            colors.append(np.tile(occ.color, (len(occ.radii), 1)))
+        if not ends:
+            return np.zeros((0, 2, 3)), np.zeros(0), np.zeros((0, 3))
+        return np.concatenate(ends), np.concatenate(radii), np.concatenate(colors).astype(np.float64)
+
+    def render(self, tool_capsules: np.ndarray, T_cam_world: np.ndarray, T_cam_yaw: np.ndarray, side: str) -> CameraFrame:
+        """Render one camera.
+
+        Args:
+            tool_capsules: (P, 2, 3) the instrument's capsules in the left camera frame
+                (tool.capsule_endpoints), in LND_CAPSULES order.
+            T_cam_world: (4, 4) world in the rectified left camera frame.
+            T_cam_yaw: (4, 4) the wrist-yaw DH frame in the left camera frame (carried objects).
+            side: 'left' or 'right'.
+        """
+        cam = self.camera
+        H, W = cam.height, cam.width
+        eye = cam.eye_offsets((side,))[0]
+        T_side_world = T_cam_world.copy()
+        T_side_world[:3, 3] -= eye
+        Hm = board_homography(T_side_world, cam.K, self.layout.board_z)
+        image = cv2.warpPerspective(self.layout.texture, Hm, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+        occ_ends, occ_radii, occ_colors = self.occluder_capsules(T_cam_world, T_cam_yaw)
+        occ_mask = None
+        if len(occ_radii):
+            verts, faces, part = place_capsule_meshes(occ_ends, occ_radii, _OCC_SEGMENTS, _OCC_RINGS)
+            image, _ = shade(verts, faces, occ_colors[part], cam, side, image, shininess=10.0)
+            occ_mask = rasterize_capsules(occ_ends, occ_radii, cam, side) > 0
+
+        verts, faces, part = place_capsule_meshes(tool_capsules, self._tool_radii, _SEGMENTS, _RINGS)
+        tool_img, tri_mask = shade(verts, faces, self._tool_colors[part], cam, side, image, shininess=self._tool_shininess[part])
+        tool_mask = rasterize_capsules(tool_capsules, self._tool_radii, cam, side)
+        visible = tool_mask
+        if occ_mask is not None:
+            overlap = np.nonzero(occ_mask & (tool_mask > 0))
+            if len(overlap[0]):
+                rays = self._ray_grid()[overlap]
+                d_tool = capsule_ray_depth(tool_capsules - eye, self._tool_radii, rays)
+                d_occ = capsule_ray_depth(occ_ends - eye, occ_radii, rays)
+                front = d_occ < d_tool
+                visible = tool_mask.copy()
+                visible[overlap[0][front], overlap[1][front]] = 0
+        # the exact outline decides coverage: restore what the triangles painted outside it
+        restore = cv2.bitwise_and(tri_mask, cv2.bitwise_not(visible))
+        cv2.copyTo(image, restore, tool_img)
+        rect = cv2.multiply(tool_img, self._vignette, scale=1.0 / 200.0)
+        m1, m2 = self._maps[side]
+        raw = cv2.remap(rect, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        if self.blur_sigma > 0:
+            raw = cv2.GaussianBlur(raw, (0, 0), self.blur_sigma)
+        pos, neg = self._noise[int(self.rng.integers(len(self._noise)))]
+        oy, ox = (int(x) for x in self.rng.integers(0, 16, 2))
+        raw = cv2.subtract(cv2.add(raw, pos[oy:oy + H, ox:ox + W]), neg[oy:oy + H, ox:ox + W])
+        return CameraFrame(raw, visible)

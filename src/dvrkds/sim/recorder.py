@@ -1,0 +1,311 @@
+"""Recording one simulated trajectory as a real dVRK + MicronTracker rig records it.
+
+Writes into OUT/<trajectory>/ (atomically: a hidden temporary folder renamed at the end):
+  bag/                 ROS 2 bag (sqlite3 or mcap) with joint states, stereo images, camera_info
+                       and tracker poses, with realistic header stamps and receive times
+  keypoints_left.csv   DeepLabCut-format keypoints in the raw (unrectified) images
+  keypoints_right.csv
+  truth.parquet        hidden ground truth per rendered stereo frame (data/README.md)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from dvrkds.kinematics.arms import ecm_fk
+from dvrkds.labels.observation import observed_pose
+from dvrkds.sim import messages as M
+from dvrkds.sim.errors import JointErrorModel
+from dvrkds.sim.imaging import StereoImager
+from dvrkds.sim.rig import Rig
+from dvrkds.sim.scenarios import make_layout
+from dvrkds.sim.tracker import TrackerNoise, noisy_poses, visibility
+from dvrkds.sim.trajectory import generate_trajectory
+from dvrkds.tool import KEYPOINT_NAMES, capsule_endpoints, keypoints_3d, shaft_lines
+
+PSM_JOINTS = ("yaw", "pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw")
+ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
+RIG = "jhu_daVinci"
+DLC_SCORER = "DLC_resnet50_dvrkLNDshuffle1_100000"
+JS_RATE, CAMERA_RATE, TRACKER_RATE = 100.0, 30.0, 50.0
+
+
+@dataclass
+class RecordingSpec:
+    trajectory: str
+    scenario: str
+    configuration: str  # seen | novel
+    calib_set: str
+    duration: float
+    seed: int
+    storage: str = "sqlite3"
+    compressed: bool = True
+    jpeg_quality: int = 92
+
+
+@dataclass
+class RecordingSummary:
+    trajectory: str
+    frames: int
+    left_images: int
+    right_images: int
+    messages: int
+    hand_eye_rms_mm: tuple[float, float, float]
+    rotation_rms_deg: float
+    wall_s: float
+    files: dict[str, str] = field(default_factory=dict)
+
+
+def _stamp(start_ns: int, t: np.ndarray) -> np.ndarray:
+    return start_ns + np.round(np.asarray(t) * 1e9).astype(np.int64)
+
+
+def _fixed_list(values: np.ndarray, dtype=pa.float64()) -> pa.FixedSizeListArray:
+    values = np.ascontiguousarray(values.reshape(len(values), -1))
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=dtype), values.shape[1])
+
+
+def _dlc_frame(points: np.ndarray, likelihood: np.ndarray) -> pd.DataFrame:
+    """(N, K, 2) pixels, (N, K) likelihoods -> DeepLabCut's three-header-row frame."""
+    cols = pd.MultiIndex.from_product([[DLC_SCORER], list(KEYPOINT_NAMES), ["x", "y", "likelihood"]],
+                                      names=["scorer", "bodyparts", "coords"])
+    data = np.concatenate((points, likelihood[..., None]), axis=-1).reshape(len(points), -1)
+    return pd.DataFrame(data, columns=cols)
+
+
+def _dlc_detections(raw_px: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """True raw-image keypoints (N, K, 2) -> DeepLabCut-like detections and likelihoods: 1-3 px noise
+    per body part, about 2 % outliers with low likelihood."""
+    n, k = raw_px.shape[:2]
+    sigma = rng.uniform(1.0, 3.0, k)
+    det = raw_px + rng.normal(0.0, 1.0, (n, k, 2)) * sigma[None, :, None]
+    like = rng.uniform(0.9, 1.0, (n, k))
+    outlier = rng.uniform(size=(n, k)) < 0.02
+    angle = rng.uniform(0, 2 * math.pi, (n, k))
+    dist = rng.uniform(20, 80, (n, k))
+    det[outlier] += np.stack((np.cos(angle), np.sin(angle)), -1)[outlier] * dist[outlier, None]
+    like[outlier] = rng.uniform(0.01, 0.4, outlier.sum())
+    return det, like
+
+
+def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=None) -> RecordingSummary:
+    """Simulate and record one trajectory into out_dir / spec.trajectory (see the module docstring)."""
+    t_wall = time.perf_counter()
+    final = out_dir / spec.trajectory
+    tmp = out_dir / f".{spec.trajectory}.tmp{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        summary = _record(spec, rig, tmp, progress)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    summary.wall_s = time.perf_counter() - t_wall
+    summary.files = {"bag": f"{spec.trajectory}/bag", "truth": f"{spec.trajectory}/truth.parquet",
+                     "keypoints_left": f"{spec.trajectory}/keypoints_left.csv",
+                     "keypoints_right": f"{spec.trajectory}/keypoints_right.csv"}
+    return summary
+
+
+def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress) -> RecordingSummary:
+    rng = np.random.default_rng(spec.seed)
+    scene = rig.scene()
+    cam = scene.camera
+    psm0, jaw0, ecm0 = scene.state()
+    wrist_cam = scene.wrist_frames(psm0, jaw0, ecm0)[0, 2].numpy()
+    T_world_cam0 = rig.T_world_cam(ecm0.numpy())[0]
+    layout = make_layout(spec.scenario, rng, (T_world_cam0 @ wrist_cam)[:3, 3])
+    traj = generate_trajectory(scene, spec.duration, rng, rig.psm_q0, rig.ecm_q0, rig.jaw0)
+    errors = JointErrorModel.sample(rng)
+    start_ns = int(1.7e18) + int(rng.integers(0, 10**6)) * 10**9
+
+    def actual(t):
+        """True joints at times t: (psm (N,6), jaw (N,), ecm (N,4)) and the commanded state."""
+        state, vel = traj.at(t)
+        psm, jaw, ecm = state[:, :6].copy(), state[:, 6].copy(), state[:, 7:].copy()
+        if layout.grasp_load:
+            # closing on the grasped block stops the jaws and loads the shaft, which bends
+            load = np.clip((0.15 - jaw) / 0.15, 0.0, 1.0)
+            jaw = np.maximum(jaw, 0.12)
+            psm[:, 0] += math.radians(0.8) * load
+            psm[:, 1] -= math.radians(0.6) * load
+        return psm, jaw, ecm, state, vel
+
+    def measured(t):
+        _, _, _, state, vel = actual(t)
+        psm = state[:, :6] - errors.psm_offset(t, state[:, :6], vel[:, :6])
+        jaw = state[:, 6] - errors.jaw_offset(t, state[:, 6])
+        ecm = state[:, 7:] - errors.ecm_offset(t, state[:, 7:], vel[:, 7:])
+        return psm, jaw, ecm
+
+    # ---- small messages, all serialised up front and sorted by receive time --------------
+    small: list[tuple[int, str, bytes]] = []
+    js_t = np.arange(0.0, spec.duration, 1.0 / JS_RATE) + rng.normal(0, 1e-4, int(math.ceil(spec.duration * JS_RATE)))[: len(np.arange(0.0, spec.duration, 1.0 / JS_RATE))]
+    js_t = np.clip(np.sort(js_t), 0.0, None)
+    psm_m, jaw_m, ecm_m = measured(js_t)
+    enc = lambda x: x + rng.normal(0, 2e-6, x.shape)  # noqa: E731  (encoder quantisation)
+    psm_m, jaw_m, ecm_m = enc(psm_m), enc(jaw_m), enc(ecm_m)
+    set_state, _ = traj.at(js_t + 0.01)  # the setpoint leads the measured position
+    js_stamp = _stamp(start_ns, js_t)
+    js_recv = js_stamp + rng.integers(200_000, 1_500_000, len(js_t))
+    for i in range(len(js_t)):
+        s, r = int(js_stamp[i]), int(js_recv[i])
+        small.append((r, "/PSM1/measured_js", M.serialize(M.joint_state(s, PSM_JOINTS, psm_m[i]), M.JOINT_STATE)))
+        small.append((r + 1000, "/PSM1/setpoint_js", M.serialize(M.joint_state(s, PSM_JOINTS, set_state[i, :6]), M.JOINT_STATE)))
+        small.append((r + 2000, "/PSM1/jaw/measured_js", M.serialize(M.joint_state(s, ("jaw",), jaw_m[i:i + 1]), M.JOINT_STATE)))
+        small.append((r + 3000, "/ECM/measured_js", M.serialize(M.joint_state(s, ECM_JOINTS, ecm_m[i]), M.JOINT_STATE)))
+        small.append((r + 4000, "/ECM/setpoint_js", M.serialize(M.joint_state(s, ECM_JOINTS, set_state[i, 7:]), M.JOINT_STATE)))
+
+    # tracker
+    noise = TrackerNoise()
+    tr_t = 0.003 + np.arange(0.0, spec.duration - 0.003, 1.0 / TRACKER_RATE)
+    tr_t = tr_t + rng.normal(0, 3e-4, len(tr_t))
+    psm_a, jaw_a, ecm_a, _, _ = actual(tr_t)
+    P, J, E = (torch.as_tensor(x, dtype=torch.float64) for x in (psm_a, jaw_a, ecm_a))
+    T_world_cam = rig.T_world_cam(ecm_a)
+    frames_cam = scene.wrist_frames(P, J, E).numpy()
+    T_tracker_world = np.linalg.inv(rig.T_world_tracker)
+    T_world_tip = ecm_fk(E).numpy()
+    marker_true = {
+        "ecm_tip": T_tracker_world @ T_world_tip @ rig.T_tip_marker,
+        "jaw_1": T_tracker_world @ T_world_cam @ frames_cam[:, 4] @ rig.T_jaw_marker["jaw_1"],
+        "jaw_2": T_tracker_world @ T_world_cam @ frames_cam[:, 5] @ rig.T_jaw_marker["jaw_2"],
+    }
+    tr_stamp = _stamp(start_ns, tr_t)
+    tr_recv = tr_stamp + rng.integers(1_000_000, 4_000_000, len(tr_t))
+    for k, (tool, T_true) in enumerate(marker_true.items()):
+        T_meas = noisy_poses(T_true, rng, noise)
+        valid = visibility(tr_t, rng, noise, rate_scale=1.0 if tool == "ecm_tip" else 2.0)
+        for i in range(len(tr_t)):
+            r = int(tr_recv[i]) + 100 * k
+            small.append((r, f"/micron/{tool}/measured_cp_valid", M.serialize(M.boolean(valid[i]), M.BOOL)))
+            if valid[i]:
+                small.append((r + 50, f"/micron/{tool}/measured_cp", M.serialize(M.pose_stamped(int(tr_stamp[i]), T_meas[i], "micron"), M.POSE_STAMPED)))
+
+    # ---- camera frames ---------------------------------------------------------------------
+    cam_t = 0.005 + np.arange(0.0, spec.duration - 0.005, 1.0 / CAMERA_RATE)
+    n = len(cam_t)
+    left_stamp = _stamp(start_ns, cam_t)
+    right_stamp = left_stamp + rng.integers(50_000, 400_000, n)
+    recv = left_stamp + rng.integers(8_000_000, 20_000_000, n)
+    u = rng.uniform(size=n)
+    left_ok = ~((u < 0.003) | ((u >= 0.006) & (u < 0.008)))
+    right_ok = ~(((u >= 0.003) & (u < 0.006)) | ((u >= 0.006) & (u < 0.008)))
+    psm_a, jaw_a, ecm_a, _, _ = actual(cam_t)
+    P, J, E = (torch.as_tensor(x, dtype=torch.float64) for x in (psm_a, jaw_a, ecm_a))
+    frames = scene.wrist_frames(P, J, E)
+    T_cam_eef = frames[:, 3].numpy()
+    kp3 = keypoints_3d(frames)
+    from dvrkds.camera.model import project_points
+
+    kp_rect = {s: project_points(kp3, cam, s).numpy() for s in ("left", "right")}
+    lines = {s: shaft_lines(frames, cam, s).numpy() for s in ("left", "right")}
+    capsules = capsule_endpoints(frames).numpy()
+    T_cam_world = np.linalg.inv(rig.T_world_cam(ecm_a))
+    kp_raw = {s: np.stack([rig.camera_true.project_raw(kp3[i].numpy(), s) for i in range(n)]) for s in ("left", "right")}
+    psm_mf, jaw_mf, ecm_mf = measured(cam_t)
+
+    # camera_info is the lab's (nominal) calibration, as the camera driver publishes it
+    for i in range(n):
+        for side, ok, stamp in (("left", left_ok, left_stamp), ("right", right_ok, right_stamp)):
+            if ok[i]:
+                calib = rig.camera_nominal.camera(side)
+                small.append((int(recv[i]) + 10, f"/{RIG}/{side}/camera_info",
+                              M.serialize(M.camera_info(int(stamp[i]), calib, f"{RIG}_{side}"), M.CAMERA_INFO)))
+    small.sort(key=lambda m: m[0])
+
+    storage = StoragePlugin.MCAP if spec.storage == "mcap" else StoragePlugin.SQLITE3
+    image_type = M.COMPRESSED_IMAGE if spec.compressed else M.IMAGE
+    image_topic = "image_raw/compressed" if spec.compressed else "image_raw"
+    topics = {t for _, t, _ in small}
+    types = {t: (M.BOOL if t.endswith("_valid") else M.POSE_STAMPED if "/micron/" in t else M.CAMERA_INFO if t.endswith("camera_info") else M.JOINT_STATE) for t in topics}
+    for side in ("left", "right"):
+        types[f"/{RIG}/{side}/{image_topic}"] = image_type
+
+    imager = StereoImager(layout, rig.camera_true, rng)
+    masks = {"left": [], "right": []}
+    count = 0
+    with Writer(folder / "bag", version=9, storage_plugin=storage) as writer:
+        conns = {t: writer.add_connection(t, types[t], typestore=M.TYPESTORE) for t in sorted(types)}
+        j = 0
+        for i in range(n):
+            T_cam_yaw = frames[i, 2].numpy()
+            rendered = {s: imager.render(capsules[i], T_cam_world[i], T_cam_yaw, s) for s in ("left", "right")}
+            while j < len(small) and small[j][0] <= recv[i]:
+                writer.write(conns[small[j][1]], small[j][0], small[j][2])
+                j += 1
+                count += 1
+            for side, ok, stamp, offset in (("left", left_ok, left_stamp, 0), ("right", right_ok, right_stamp, 5)):
+                frame = rendered[side]
+                masks[side].append(cv2.imencode(".png", frame.mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
+                if not ok[i]:
+                    continue
+                if spec.compressed:
+                    data = cv2.imencode(".jpg", frame.raw, [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])[1].tobytes()
+                    msg = M.compressed_image(int(stamp[i]), data, f"{RIG}_{side}")
+                else:
+                    msg = M.image(int(stamp[i]), frame.raw, f"{RIG}_{side}")
+                writer.write(conns[f"/{RIG}/{side}/{image_topic}"], int(recv[i]) + offset, M.serialize(msg, image_type))
+                count += 1
+            if progress is not None:
+                progress(i + 1, n)
+        while j < len(small):
+            writer.write(conns[small[j][1]], small[j][0], small[j][2])
+            j += 1
+            count += 1
+
+    # ---- DeepLabCut files, one per camera, rows = that camera's recorded images -------------
+    for side, ok in (("left", left_ok), ("right", right_ok)):
+        det, like = _dlc_detections(kp_raw[side][ok], rng)
+        _dlc_frame(det, like).to_csv(folder / f"keypoints_{side}.csv")
+
+    # ---- hidden truth ---------------------------------------------------------------------------
+    idx_left = np.where(left_ok, np.cumsum(left_ok) - 1, -1)
+    idx_right = np.where(right_ok, np.cumsum(right_ok) - 1, -1)
+    table = pa.table({
+        "stamp_ns": pa.array(left_stamp, pa.int64()),
+        "right_stamp_ns": pa.array(right_stamp, pa.int64()),
+        "left_frame_index": pa.array(idx_left, pa.int32()),
+        "right_frame_index": pa.array(idx_right, pa.int32()),
+        "psm_q_true": _fixed_list(psm_a),
+        "jaw_true": pa.array(jaw_a, pa.float64()),
+        "ecm_q_true": _fixed_list(ecm_a),
+        "psm_q_measured": _fixed_list(psm_mf),
+        "jaw_measured": pa.array(jaw_mf, pa.float64()),
+        "ecm_q_measured": _fixed_list(ecm_mf),
+        "T_cam_eef_true": _fixed_list(T_cam_eef),
+        "keypoints_left_true": _fixed_list(kp_rect["left"]),
+        "keypoints_right_true": _fixed_list(kp_rect["right"]),
+        "lines_left_true": _fixed_list(lines["left"]),
+        "lines_right_true": _fixed_list(lines["right"]),
+        "mask_left_true": pa.array(masks["left"], pa.binary()),
+        "mask_right_true": pa.array(masks["right"], pa.binary()),
+    })
+    table = table.replace_schema_metadata({"scenario": spec.scenario, "configuration": spec.configuration,
+                                           "calib_set": spec.calib_set, "trajectory": spec.trajectory})
+    pq.write_table(table, folder / "truth.parquet", compression="zstd")
+
+    # the designed error, as the pipeline will see it (nominal registration, measured joints)
+    T_obs, _ = observed_pose(psm_mf, jaw_mf, ecm_mf, rig.registration())
+    d = (T_obs[:, :3, 3] - T_cam_eef[:, :3, 3]) * 1000
+    R_err = np.einsum("nji,njk->nik", T_obs[:, :3, :3], T_cam_eef[:, :3, :3])
+    rot = np.degrees(np.arccos(np.clip((np.trace(R_err, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    return RecordingSummary(spec.trajectory, n, int(left_ok.sum()), int(right_ok.sum()), count,
+                            tuple(float(x) for x in np.sqrt((d**2).mean(0))), float(np.sqrt((rot**2).mean())), 0.0)
