@@ -19,6 +19,7 @@ app = typer.Typer(
 from dvrkds.cli import calib as _calib  # noqa: E402,F401
 from dvrkds.cli import demo as _demo  # noqa: E402,F401
 from dvrkds.cli import engine as _engine  # noqa: E402,F401
+from dvrkds.cli import simulate as _simulate  # noqa: E402,F401
 from dvrkds.cli import inspect as _inspect  # noqa: E402,F401
 
 

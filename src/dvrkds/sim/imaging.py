@@ -88,7 +88,8 @@ class StereoImager:
             return np.zeros((0, 2, 3)), np.zeros(0), np.zeros((0, 3))
         return np.concatenate(ends), np.concatenate(radii), np.concatenate(colors).astype(np.float64)
 
-    def render(self, tool_capsules: np.ndarray, T_cam_world: np.ndarray, T_cam_yaw: np.ndarray, side: str) -> CameraFrame:
+    def render(self, tool_capsules: np.ndarray, T_cam_world: np.ndarray, T_cam_yaw: np.ndarray, side: str,
+               rng: np.random.Generator | None = None) -> CameraFrame:
         """Render one camera.
 
         Args:
@@ -97,7 +98,9 @@ class StereoImager:
             T_cam_world: (4, 4) world in the rectified left camera frame.
             T_cam_yaw: (4, 4) the wrist-yaw DH frame in the left camera frame (carried objects).
             side: 'left' or 'right'.
+            rng: noise source for this frame (the imager's own when None).
         """
+        rng = self.rng if rng is None else rng
         cam = self.camera
         H, W = cam.height, cam.width
         eye = cam.eye_offsets((side,))[0]
@@ -134,7 +137,7 @@ class StereoImager:
         raw = cv2.remap(rect, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         if self.blur_sigma > 0:
             raw = cv2.GaussianBlur(raw, (0, 0), self.blur_sigma)
-        pos, neg = self._noise[int(self.rng.integers(len(self._noise)))]
-        oy, ox = (int(x) for x in self.rng.integers(0, 16, 2))
+        pos, neg = self._noise[int(rng.integers(len(self._noise)))]
+        oy, ox = (int(x) for x in rng.integers(0, 16, 2))
         raw = cv2.subtract(cv2.add(raw, pos[oy:oy + H, ox:ox + W]), neg[oy:oy + H, ox:ox + W])
         return CameraFrame(raw, visible)

@@ -101,7 +101,42 @@ def _dlc_detections(raw_px: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
     return det, like
 
 
-def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=None) -> RecordingSummary:
+# Frame rendering runs in forked worker processes when jobs > 1; they read this state.
+_FRAME_STATE: dict = {}
+
+
+def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes]]:
+    """Render, encode and return frame i: ([left, right] image payloads, [left, right] truth PNGs)."""
+    st = _FRAME_STATE
+    if st.get("imager") is None:
+        cv2.setNumThreads(1)
+        st["imager"] = StereoImager(st["layout"], st["calibration"], np.random.default_rng(st["seed"]))
+    rng = np.random.default_rng([st["seed"], i])
+    images, masks = [], []
+    for side in ("left", "right"):
+        frame = st["imager"].render(st["capsules"][i], st["T_cam_world"][i], st["T_cam_yaw"][i], side, rng)
+        masks.append(cv2.imencode(".png", frame.mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
+        if not st["recorded"][side][i]:
+            images.append(None)
+        elif st["compressed"]:
+            images.append(cv2.imencode(".jpg", frame.raw, [cv2.IMWRITE_JPEG_QUALITY, st["quality"]])[1].tobytes())
+        else:
+            images.append(frame.raw.tobytes())
+    return i, images, masks
+
+
+def _frames_in_order(n: int, jobs: int):
+    if jobs <= 1 or n < 16:
+        for i in range(n):
+            yield _render_frame(i)
+        return
+    import multiprocessing as mp
+
+    with mp.get_context("fork").Pool(jobs) as pool:
+        yield from pool.imap(_render_frame, range(n), chunksize=4)
+
+
+def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=None, jobs: int = 1) -> RecordingSummary:
     """Simulate and record one trajectory into out_dir / spec.trajectory (see the module docstring)."""
     t_wall = time.perf_counter()
     final = out_dir / spec.trajectory
@@ -110,7 +145,7 @@ def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=Non
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     try:
-        summary = _record(spec, rig, tmp, progress)
+        summary = _record(spec, rig, tmp, progress, jobs)
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
@@ -124,7 +159,7 @@ def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=Non
     return summary
 
 
-def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress) -> RecordingSummary:
+def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) -> RecordingSummary:
     rng = np.random.default_rng(spec.seed)
     scene = rig.scene()
     cam = scene.camera
@@ -239,29 +274,29 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress) -> RecordingS
     for side in ("left", "right"):
         types[f"/{RIG}/{side}/{image_topic}"] = image_type
 
-    imager = StereoImager(layout, rig.camera_true, rng)
+    _FRAME_STATE.clear()
+    _FRAME_STATE.update(layout=layout, calibration=rig.camera_true, seed=spec.seed, capsules=capsules,
+                        T_cam_world=T_cam_world, T_cam_yaw=frames[:, 2].numpy(), compressed=spec.compressed,
+                        quality=spec.jpeg_quality, recorded={"left": left_ok, "right": right_ok}, imager=None)
     masks = {"left": [], "right": []}
     count = 0
+    H, W = cam.height, cam.width
     with Writer(folder / "bag", version=9, storage_plugin=storage) as writer:
         conns = {t: writer.add_connection(t, types[t], typestore=M.TYPESTORE) for t in sorted(types)}
         j = 0
-        for i in range(n):
-            T_cam_yaw = frames[i, 2].numpy()
-            rendered = {s: imager.render(capsules[i], T_cam_world[i], T_cam_yaw, s) for s in ("left", "right")}
+        for i, images, pngs in _frames_in_order(n, jobs):
             while j < len(small) and small[j][0] <= recv[i]:
                 writer.write(conns[small[j][1]], small[j][0], small[j][2])
                 j += 1
                 count += 1
-            for side, ok, stamp, offset in (("left", left_ok, left_stamp, 0), ("right", right_ok, right_stamp, 5)):
-                frame = rendered[side]
-                masks[side].append(cv2.imencode(".png", frame.mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
-                if not ok[i]:
+            for side, stamp, offset, payload, png in (("left", left_stamp, 0, images[0], pngs[0]), ("right", right_stamp, 5, images[1], pngs[1])):
+                masks[side].append(png)
+                if payload is None:
                     continue
                 if spec.compressed:
-                    data = cv2.imencode(".jpg", frame.raw, [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])[1].tobytes()
-                    msg = M.compressed_image(int(stamp[i]), data, f"{RIG}_{side}")
+                    msg = M.compressed_image(int(stamp[i]), payload, f"{RIG}_{side}")
                 else:
-                    msg = M.image(int(stamp[i]), frame.raw, f"{RIG}_{side}")
+                    msg = M.image(int(stamp[i]), np.frombuffer(payload, np.uint8).reshape(H, W, 3), f"{RIG}_{side}")
                 writer.write(conns[f"/{RIG}/{side}/{image_topic}"], int(recv[i]) + offset, M.serialize(msg, image_type))
                 count += 1
             if progress is not None:
@@ -270,6 +305,8 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress) -> RecordingS
             writer.write(conns[small[j][1]], small[j][0], small[j][2])
             j += 1
             count += 1
+
+    _FRAME_STATE.clear()
 
     # ---- DeepLabCut files, one per camera, rows = that camera's recorded images -------------
     for side, ok in (("left", left_ok), ("right", right_ok)):

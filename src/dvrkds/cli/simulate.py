@@ -1,0 +1,57 @@
+"""`dvrkds simulate OUT`: a synthetic recording campaign as real ROS 2 bags, with hidden truth."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from dvrkds.cli import app
+
+
+@app.command()
+def simulate(
+    out: Path = typer.Argument(..., help="Folder for the bags, DLC files, truth and manifest.yaml (e.g. data/raw)."),
+    trajectories: int = typer.Option(2, "--trajectories", "-n", help="Trajectories per scenario (seen configuration)."),
+    duration: float = typer.Option(8.0, "--duration", help="Seconds per trajectory."),
+    scenarios: Optional[list[str]] = typer.Option(None, "--scenarios", help="Scenarios (repeat; default all five)."),
+    novel: int = typer.Option(2, "--novel", help="Extra trajectories in the novel configuration."),
+    storage: str = typer.Option("sqlite3", "--storage", help="sqlite3 or mcap."),
+    compressed: bool = typer.Option(True, "--compressed/--raw", help="JPEG CompressedImage (default) or raw bgr8 Image."),
+    seed: int = typer.Option(0, "--seed", help="Random seed; a seed gives the same campaign."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes."),
+    calib_out: Optional[Path] = typer.Option(None, "--calib-out", help="Where the calibration sets go (default: the workspace's calib/)."),
+) -> None:
+    """Record a simulated campaign: one bag per trajectory, calibration sets, manifest.yaml."""
+    from dvrkds.sim.campaign import CampaignConfig, error_report, plan, simulate_campaign
+    from dvrkds.sim.scenarios import SCENARIOS
+    from dvrkds.stages.progress import ProgressBoard
+
+    cfg = CampaignConfig(trajectories, duration, tuple(scenarios) if scenarios else SCENARIOS, novel, storage,
+                         compressed, seed, max(1, jobs))
+    specs = plan(cfg)
+    calib_dir = calib_out if calib_out is not None else _workspace_root(out) / "calib"
+    board = ProgressBoard()
+    board.start("simulate", f"{len(specs)} trajectories x {duration:g} s")
+    t0 = time.perf_counter()
+
+    def on_progress(done, total, summary):
+        board.update("simulate", done, total, summary.trajectory)
+
+    summaries = simulate_campaign(out, calib_dir, cfg, on_progress)
+    board.finish("simulate", f"simulate: {len(specs)} trajectories in {time.perf_counter() - t0:.1f} s")
+    board.close()
+    typer.echo(f"wrote {out}/manifest.yaml and calibration sets under {calib_dir}/")
+    for line in error_report(specs, summaries):
+        typer.echo(line)
+
+
+def _workspace_root(out: Path) -> Path:
+    """The nearest folder above OUT holding stages.yaml, else the current folder."""
+    here = out.resolve()
+    for folder in (here, *here.parents):
+        if (folder / "stages.yaml").is_file():
+            return folder
+    return Path.cwd()

@@ -1,0 +1,128 @@
+"""A synthetic recording campaign: several trajectories per scenario in the seen configuration,
+a few in a novel one, their calibration sets and a manifest, deterministic for a seed."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from dvrkds.errors import InputError
+from dvrkds.sim.recorder import RecordingSpec, RecordingSummary, record_trajectory
+from dvrkds.sim.rig import make_rig
+from dvrkds.sim.scenarios import SCENARIOS
+
+
+@dataclass
+class CampaignConfig:
+    trajectories: int = 2  # per scenario, seen configuration
+    duration: float = 8.0  # seconds per trajectory
+    scenarios: tuple[str, ...] = SCENARIOS
+    novel: int = 2  # extra trajectories in the novel configuration
+    storage: str = "sqlite3"
+    compressed: bool = True
+    seed: int = 0
+    jobs: int = 1
+
+
+def plan(cfg: CampaignConfig) -> list[RecordingSpec]:
+    """The campaign's trajectories, in order, each with its own seed."""
+    for s in cfg.scenarios:
+        if s not in SCENARIOS:
+            raise InputError(f"unknown scenario '{s}'; choose from {', '.join(SCENARIOS)}")
+    if cfg.storage not in ("sqlite3", "mcap"):
+        raise InputError(f"--storage must be sqlite3 or mcap, not '{cfg.storage}'")
+    if cfg.duration < 1.0:
+        raise InputError("--duration must be at least 1 second")
+    seeds = np.random.SeedSequence(cfg.seed).spawn(len(cfg.scenarios) * cfg.trajectories + cfg.novel)
+    specs = []
+    k = 0
+    for scenario in cfg.scenarios:
+        for i in range(cfg.trajectories):
+            specs.append(RecordingSpec(f"{scenario}_{i:03d}", scenario, "seen", "seen", cfg.duration,
+                                       int(seeds[k].generate_state(1)[0]), cfg.storage, cfg.compressed))
+            k += 1
+    for i in range(cfg.novel):
+        scenario = cfg.scenarios[i % len(cfg.scenarios)]
+        specs.append(RecordingSpec(f"novel_{i:03d}", scenario, "novel", "novel", cfg.duration,
+                                   int(seeds[k].generate_state(1)[0]), cfg.storage, cfg.compressed))
+        k += 1
+    return specs
+
+
+def _rigs(seed: int):
+    return {"seen": make_rig("seen", seed), "novel": make_rig("novel", seed + 1)}
+
+
+def _record_one(args) -> RecordingSummary:
+    spec, seed, out, jobs = args
+    return record_trajectory(spec, _rigs(seed)[spec.configuration], out, jobs=jobs)
+
+
+def manifest_record(spec: RecordingSpec, summary: RecordingSummary) -> dict:
+    return {
+        "trajectory": spec.trajectory,
+        "scenario": spec.scenario,
+        "configuration": spec.configuration,
+        "calibration": spec.calib_set,
+        "bag": summary.files["bag"],
+        "keypoints": {"left": summary.files["keypoints_left"], "right": summary.files["keypoints_right"]},
+        "truth": summary.files["truth"],
+        "duration_s": spec.duration,
+        "seed": spec.seed,
+    }
+
+
+def write_manifest(path: Path, records: list[dict]) -> None:
+    text = ("# dvrkds recording campaign: one record per trajectory (paths relative to this file).\n"
+            "# 'truth' is the simulator's hidden ground truth, for measuring the pipeline; never read by it.\n")
+    text += yaml.safe_dump({"trajectories": records}, sort_keys=False)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def simulate_campaign(out: Path, calib_out: Path, cfg: CampaignConfig, on_progress=None) -> list[RecordingSummary]:
+    """Record the campaign into `out` (bags, DLC files, truth, manifest.yaml) and its calibration
+    sets into `calib_out`/seen and `calib_out`/novel. Trajectories run in `cfg.jobs` processes
+    (frames of one trajectory in parallel when there is a single trajectory)."""
+    specs = plan(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    rigs = _rigs(cfg.seed)
+    for name in sorted({s.calib_set for s in specs}):
+        rigs[name].write_calibration(calib_out / name)
+    summaries: dict[str, RecordingSummary] = {}
+    if cfg.jobs > 1 and len(specs) > 1:
+        with ProcessPoolExecutor(max_workers=cfg.jobs) as pool:
+            for summary in pool.map(_record_one, [(s, cfg.seed, out, 1) for s in specs]):
+                summaries[summary.trajectory] = summary
+                if on_progress:
+                    on_progress(len(summaries), len(specs), summary)
+    else:
+        for spec in specs:
+            summary = record_trajectory(spec, rigs[spec.configuration], out, jobs=cfg.jobs)
+            summaries[spec.trajectory] = summary
+            if on_progress:
+                on_progress(len(summaries), len(specs), summary)
+    write_manifest(out / "manifest.yaml", [manifest_record(s, summaries[s.trajectory]) for s in specs])
+    return [summaries[s.trajectory] for s in specs]
+
+
+def error_report(specs: list[RecordingSpec], summaries: list[RecordingSummary]) -> list[str]:
+    """Lines giving the uncorrected hand-eye error per configuration (RMS over all frames)."""
+    lines = []
+    for config in ("seen", "novel"):
+        rows = [(sp, su) for sp, su in zip(specs, summaries) if sp.configuration == config]
+        if not rows:
+            continue
+        frames = np.array([su.frames for _, su in rows], dtype=float)
+        xyz = np.array([su.hand_eye_rms_mm for _, su in rows])
+        rms = np.sqrt((xyz**2 * frames[:, None]).sum(0) / frames.sum())
+        rot = np.sqrt(((np.array([su.rotation_rms_deg for _, su in rows]) ** 2) * frames).sum() / frames.sum())
+        lines.append(f"{config}: {len(rows)} trajectories, uncorrected hand-eye error RMS x {rms[0]:.2f} mm, "
+                     f"y {rms[1]:.2f} mm, z {rms[2]:.2f} mm, rotation {rot:.2f} deg (paper: about 2 / 12 / 11 mm)")
+    return lines
