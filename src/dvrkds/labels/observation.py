@@ -31,9 +31,9 @@ def observed_pose(psm_q, jaw, ecm_q, registration: Registration) -> tuple[np.nda
         T_cam_eef_obs (N, 4, 4) and theta_obs (N, 10), float64.
     """
     tool = TOOLS[registration.tool]
-    psm = torch.as_tensor(np.asarray(psm_q), dtype=torch.float64).reshape(-1, 6)
-    j = torch.as_tensor(np.asarray(jaw), dtype=torch.float64).reshape(-1)
-    ecm = torch.as_tensor(np.asarray(ecm_q), dtype=torch.float64).reshape(-1, 4)
+    psm = torch.as_tensor(np.array(psm_q, dtype=np.float64)).reshape(-1, 6)
+    j = torch.as_tensor(np.array(jaw, dtype=np.float64)).reshape(-1)
+    ecm = torch.as_tensor(np.array(ecm_q, dtype=np.float64)).reshape(-1, 4)
     T_cam_rcm = T_cam_psm_rcm(ecm, registration)
     T_rollbase = T_cam_rcm @ psm_rollbase(psm[:, :3], tool)
     T_eef = wrist_frames(T_rollbase, psm[:, 3:6], j, tool)[:, 3]
