@@ -1,0 +1,164 @@
+"""Training the correction network through the differentiable renderer (paper II.E-II.F).
+
+A `FrameBatch` holds references at the model's image size for one calibration set (one camera);
+`corrector_loss` renders the features of theta_obs (the network's "noisy" inputs), runs the
+network, renders theta_hat with gradients and returns the self-supervised loss: no ground truth
+is used. `fit` runs Adam with early stopping on the validation loss, k frozen for a first phase.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable, Iterator
+
+import torch
+
+from dvrkds.camera.model import StereoCamera
+from dvrkds.correction.losses import LossWeights, total_loss
+from dvrkds.correction.model import CorrectionNet
+from dvrkds.render.tool_render import ToolRender, render_theta
+
+
+@dataclass
+class FrameBatch:
+    """References of B frames for C cameras at the model's image size.
+
+    masks: (B, C, H, W) in [0, 1]; keypoints: (B, C, K, 2) px; keypoint_weights: (B, C, K);
+    lines: (B, C, 2, 2); lines_valid: (B, C); theta_obs: (B, 10); camera: the rectified pair at
+    (W, H); theta_true: (B, 10) or None (never used for training)."""
+
+    masks: torch.Tensor
+    keypoints: torch.Tensor
+    lines: torch.Tensor
+    theta_obs: torch.Tensor
+    camera: StereoCamera
+    keypoint_weights: torch.Tensor | None = None
+    lines_valid: torch.Tensor | None = None
+    theta_true: torch.Tensor | None = None
+
+    def to(self, device) -> "FrameBatch":
+        move = lambda x: None if x is None else x.to(device)  # noqa: E731
+        return replace(self, masks=move(self.masks), keypoints=move(self.keypoints), lines=move(self.lines),
+                       theta_obs=move(self.theta_obs), keypoint_weights=move(self.keypoint_weights),
+                       lines_valid=move(self.lines_valid), theta_true=move(self.theta_true))
+
+
+def sides_of(model: CorrectionNet) -> tuple[str, ...]:
+    return ("left", "right") if model.cfg.stereo else ("left",)
+
+
+def weights_for(model: CorrectionNet, weights: LossWeights) -> LossWeights:
+    """Ablations drop the matching loss terms too (masks, keypoints, edges)."""
+    cfg = model.cfg
+    return replace(weights, mask=weights.mask if cfg.use_masks else 0.0,
+                   keypoints=weights.keypoints if cfg.use_keypoints else 0.0,
+                   shaft=weights.shaft if cfg.use_edges else 0.0)
+
+
+def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
+    """What the robot's own estimate looks like: features rendered from theta_obs (no gradients)."""
+    with torch.no_grad():
+        return render_theta(batch.theta_obs, batch.camera, sides, sigma)
+
+
+def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torch.Tensor:
+    """(B, 10) theta_hat for a batch (the network's input rendering included)."""
+    sides = sides_of(model)
+    C = len(sides)
+    obs = observed_render(batch, sides, sigma)
+    return model(batch.masks[:, :C], obs.silhouettes, batch.keypoints[:, :C], obs.keypoints,
+                 batch.lines[:, :C], obs.lines, batch.theta_obs)
+
+
+def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights, sigma: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample self-supervised loss of theta_hat (B,), and theta_hat (B, 10)."""
+    sides = sides_of(model)
+    C = len(sides)
+    theta_hat = predict(model, batch, sigma)
+    render = render_theta(theta_hat, batch.camera, sides, sigma)
+    reference = ToolRender(batch.masks[:, :C], batch.keypoints[:, :C], batch.lines[:, :C])
+    kw = None if batch.keypoint_weights is None else batch.keypoint_weights[:, :C]
+    lv = None if batch.lines_valid is None else batch.lines_valid[:, :C]
+    return total_loss(render, reference, weights_for(model, weights), kw, lv), theta_hat
+
+
+@dataclass
+class FitConfig:
+    epochs: int = 10
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    patience: int = 3
+    freeze_k_epochs: int = 0
+    sigma: float = 1.0
+    weights: LossWeights = field(default_factory=LossWeights)
+    max_steps_per_epoch: int | None = None
+
+
+@dataclass
+class FitResult:
+    train_loss: list[float]
+    val_loss: list[float]
+    best_epoch: int
+    best_val: float
+    best_state: dict
+    seconds: float
+
+
+def evaluate_loss(model: CorrectionNet, batches: Iterable[FrameBatch], weights: LossWeights, sigma: float) -> float:
+    """Mean per-sample loss over batches, in eval mode, without gradients."""
+    model.eval()
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for b in batches:
+            loss, _ = corrector_loss(model, b, weights, sigma)
+            total += float(loss.sum())
+            n += len(loss)
+    return total / max(n, 1)
+
+
+def fit(
+    model: CorrectionNet,
+    train_batches: Callable[[], Iterator[FrameBatch]],
+    val_batches: Callable[[], Iterator[FrameBatch]],
+    cfg: FitConfig,
+    on_epoch: Callable[[int, float, float], None] | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> FitResult:
+    """Adam (lr, weight decay) with early stopping on the validation loss; k frozen for the first
+    `freeze_k_epochs` epochs. Returns the curves and the best model's state (also loaded)."""
+    t0 = time.perf_counter()
+    opt = optimizer or torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    best_val, best_epoch, best_state = math.inf, -1, {k: v.detach().clone() for k, v in model.state_dict().items()}
+    train_curve, val_curve = [], []
+    stale = 0
+    for epoch in range(cfg.epochs):
+        model.set_k_trainable(epoch >= cfg.freeze_k_epochs)
+        model.train()
+        total, n = 0.0, 0
+        for step, batch in enumerate(train_batches()):
+            if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
+                break
+            loss, _ = corrector_loss(model, batch, cfg.weights, cfg.sigma)
+            opt.zero_grad()
+            loss.mean().backward()
+            if not model.log_k.requires_grad:
+                model.log_k.grad = None
+            opt.step()
+            total += float(loss.detach().sum())
+            n += len(loss)
+        train_curve.append(total / max(n, 1))
+        val = evaluate_loss(model, val_batches(), cfg.weights, cfg.sigma)
+        val_curve.append(val)
+        if on_epoch:
+            on_epoch(epoch, train_curve[-1], val)
+        if val < best_val:
+            best_val, best_epoch, stale = val, epoch, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+            if stale >= cfg.patience:
+                break
+    model.load_state_dict(best_state)
+    return FitResult(train_curve, val_curve, best_epoch, best_val, best_state, time.perf_counter() - t0)
