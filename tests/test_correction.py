@@ -43,7 +43,7 @@ def test_loss_gradients_reach_the_network_and_k():
     scene = make_rig("seen", 0).scene()
     s = SyntheticSampler(scene, cfg.image_width, cfg.image_height, seed=3)
     b = s.sample(4)
-    batch = FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera)
+    batch = FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera, feature_camera=s.feature_camera)
     model = CorrectionNet(cfg)
     torch.nn.init.normal_(model.fusion[-1].weight, std=0.01)
     loss, _ = corrector_loss(model, batch, LossWeights())
@@ -63,7 +63,7 @@ def test_tiny_training_reduces_the_self_supervised_loss():
         out = []
         for _ in range(n):
             b = s.sample(8)
-            out.append(FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera, theta_true=b.theta_true))
+            out.append(FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera, theta_true=b.theta_true, feature_camera=s.feature_camera))
         return out
 
     train, val = batches(6, 1), batches(2, 2)

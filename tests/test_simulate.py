@@ -223,6 +223,9 @@ def test_synthetic_sampler_batches():
     hard = b.masks > 0.5
     iou = (soft & hard).sum() / (soft | hard).sum()
     assert float(iou) > 0.95
-    assert torch.allclose(r.keypoints, b.keypoints, atol=1e-3)
+    full = render_theta(b.theta_true, sampler.feature_camera, silhouettes=False)
+    assert sampler.feature_camera.width == 640  # keypoints and lines stay at full resolution
+    assert torch.allclose(full.keypoints, b.keypoints, atol=1e-3)
+    assert torch.allclose(full.lines, b.lines, atol=1e-3)
     again = SyntheticSampler(scene, 160, 120, error=error, keypoint_noise_px=0.0, seed=1).sample(8)
     assert torch.equal(again.theta_obs, b.theta_obs)

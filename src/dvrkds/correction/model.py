@@ -167,18 +167,21 @@ class CorrectionNet(nn.Module):
         lines_ref: torch.Tensor,
         lines_obs: torch.Tensor,
         theta_obs: torch.Tensor,
+        feature_size: tuple[float, float] | None = None,
     ) -> torch.Tensor:
         """Inputs for C cameras (the first C of what is given):
 
         masks_*: (B, C, H, W) in [0, 1] at the model's image size; keypoints_*: (B, C, K, 2) and
-        lines_*: (B, C, 2, 2) in pixels of that image size; theta_obs: (B, 10).
+        lines_*: (B, C, 2, 2) in pixels of an image of `feature_size` (width, height; default the
+        model's image size); theta_obs: (B, 10).
 
         Returns:
             (B, 10) theta_hat.
         """
         cfg, C = self.cfg, self.cfg.cameras
+        width, height = feature_size or (cfg.image_width, cfg.image_height)
         feats = feature_vector(keypoints_ref[:, :C], keypoints_obs[:, :C], lines_ref[:, :C], lines_obs[:, :C],
-                               theta_obs, cfg.image_width, cfg.image_height, cfg.use_keypoints, cfg.use_edges)
+                               theta_obs, width, height, cfg.use_keypoints, cfg.use_edges)
         h = [self.mlp(feats)]
         if self.vit is not None:
             h.insert(0, self.vit(torch.cat((masks_ref[:, :C], masks_obs[:, :C]), dim=1)))

@@ -25,9 +25,12 @@ from dvrkds.render.tool_render import ToolRender, render_theta
 class FrameBatch:
     """References of B frames for C cameras at the model's image size.
 
-    masks: (B, C, H, W) in [0, 1]; keypoints: (B, C, K, 2) px; keypoint_weights: (B, C, K);
-    lines: (B, C, 2, 2); lines_valid: (B, C); theta_obs: (B, 10); camera: the rectified pair at
-    (W, H); theta_true: (B, 10) or None (never used for training)."""
+    masks: (B, C, H, W) in [0, 1]; camera: the rectified pair at the masks' size (W, H);
+    keypoints: (B, C, K, 2) and lines: (B, C, 2, 2) in pixels of `feature_camera` (the full
+    resolution, where the detectors ran; `camera` when None); keypoint_weights: (B, C, K);
+    lines_valid: (B, C); theta_obs: (B, 10); theta_true: (B, 10) or None (never used for training).
+    Keypoints and lines are cheap to render, so they stay at full resolution, where a millimetre of
+    depth is still a measurable fraction of a pixel."""
 
     masks: torch.Tensor
     keypoints: torch.Tensor
@@ -37,6 +40,11 @@ class FrameBatch:
     keypoint_weights: torch.Tensor | None = None
     lines_valid: torch.Tensor | None = None
     theta_true: torch.Tensor | None = None
+    feature_camera: StereoCamera | None = None
+
+    @property
+    def features_camera(self) -> StereoCamera:
+        return self.camera if self.feature_camera is None else self.feature_camera
 
     def to(self, device) -> "FrameBatch":
         move = lambda x: None if x is None else x.to(device)  # noqa: E731
@@ -57,10 +65,19 @@ def weights_for(model: CorrectionNet, weights: LossWeights) -> LossWeights:
                    shaft=weights.shaft if cfg.use_edges else 0.0)
 
 
+def render_batch(theta: torch.Tensor, batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
+    """Silhouettes at the masks' size, keypoints and lines at the features' resolution."""
+    masks = render_theta(theta, batch.camera, sides, sigma)
+    if batch.feature_camera is None:
+        return masks
+    feats = render_theta(theta, batch.feature_camera, sides, silhouettes=False)
+    return ToolRender(masks.silhouettes, feats.keypoints, feats.lines)
+
+
 def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
     """What the robot's own estimate looks like: features rendered from theta_obs (no gradients)."""
     with torch.no_grad():
-        return render_theta(batch.theta_obs, batch.camera, sides, sigma)
+        return render_batch(batch.theta_obs, batch, sides, sigma)
 
 
 def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torch.Tensor:
@@ -68,8 +85,9 @@ def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torc
     sides = sides_of(model)
     C = len(sides)
     obs = observed_render(batch, sides, sigma)
+    fc = batch.features_camera
     return model(batch.masks[:, :C], obs.silhouettes, batch.keypoints[:, :C], obs.keypoints,
-                 batch.lines[:, :C], obs.lines, batch.theta_obs)
+                 batch.lines[:, :C], obs.lines, batch.theta_obs, (fc.width, fc.height))
 
 
 def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights, sigma: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,7 +95,7 @@ def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights
     sides = sides_of(model)
     C = len(sides)
     theta_hat = predict(model, batch, sigma)
-    render = render_theta(theta_hat, batch.camera, sides, sigma)
+    render = render_batch(theta_hat, batch, sides, sigma)
     reference = ToolRender(batch.masks[:, :C], batch.keypoints[:, :C], batch.lines[:, :C])
     kw = None if batch.keypoint_weights is None else batch.keypoint_weights[:, :C]
     lv = None if batch.lines_valid is None else batch.lines_valid[:, :C]

@@ -20,8 +20,9 @@ from dvrkds.sim.trajectory import ECM_TARGET_RANGE, PSM_TARGET_RANGE
 
 @dataclass
 class SyntheticBatch:
-    """masks (B, C, H, W) float {0, 1}; keypoints (B, C, K, 2) and lines (B, C, 2, 2) in pixels of
-    the sampler's camera; theta_true and theta_obs (B, 10)."""
+    """masks (B, C, H, W) float {0, 1} at the sampler's camera; keypoints (B, C, K, 2) and lines
+    (B, C, 2, 2) in pixels of the feature camera (full resolution by default); theta_true and
+    theta_obs (B, 10)."""
 
     masks: torch.Tensor
     keypoints: torch.Tensor
@@ -53,12 +54,14 @@ class SyntheticSampler:
     """
 
     def __init__(self, scene: Scene, width: int = 160, height: int = 120, sides=("left", "right"),
-                 error: InjectedError = InjectedError(), keypoint_noise_px: float = 1.5, seed: int = 0) -> None:
+                 error: InjectedError = InjectedError(), keypoint_noise_px: float = 1.5, seed: int = 0,
+                 full_resolution_features: bool = True) -> None:
         self.scene = scene
         self.camera: StereoCamera = scene.camera.resized(width, height)
+        self.feature_camera: StereoCamera = scene.camera if full_resolution_features else self.camera
         self.sides = tuple(sides)
         self.error = error
-        self.keypoint_noise = keypoint_noise_px * width / scene.camera.width
+        self.keypoint_noise = keypoint_noise_px * self.feature_camera.width / scene.camera.width
         self.rng = np.random.default_rng(seed)
         self.psm0 = scene.psm.get_current_joint_position()
         self.ecm0 = scene.ecm.get_current_joint_position()
@@ -87,7 +90,7 @@ class SyntheticSampler:
         theta_true = torch.cat(thetas)[:batch_size]
         frames = theta_to_frames(theta_true)
         masks = torch.as_tensor(hard_masks(frames, self.camera, self.sides) > 0, dtype=torch.float32)
-        r = render_frames(frames.float(), self.camera, self.sides, silhouettes=False)
+        r = render_frames(frames.float(), self.feature_camera, self.sides, silhouettes=False)
         noise = torch.as_tensor(self.rng.normal(0.0, 1.0, tuple(r.keypoints.shape)), dtype=torch.float32)
         keypoints = r.keypoints + self.keypoint_noise * noise
         return SyntheticBatch(masks, keypoints, r.lines, theta_true.float(), self._observe(theta_true).float())
