@@ -14,7 +14,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.losses import LossWeights, total_loss
 from dvrkds.kinematics.parametrization import THETA_DIM
-from dvrkds.render.tool_render import ToolRender, render_theta
+from dvrkds.render.tool_render import ToolRender, render_theta_split
 
 #: Optimisation unit of each theta component (m for translations, rad otherwise).
 THETA_STEP_SCALE = (1e-3, 1e-3, 1e-3) + (2e-2,) * 7
@@ -44,6 +44,7 @@ def refine_pose(
     cosine: bool = True,
     keypoint_weights: torch.Tensor | None = None,
     lines_valid: torch.Tensor | None = None,
+    feature_camera: StereoCamera | None = None,
 ) -> RefineResult:
     """Refine poses so that their renders match reference masks, keypoints and lines.
 
@@ -52,6 +53,8 @@ def refine_pose(
         reference: its silhouettes (B, C, H, W) at `camera`'s resolution, keypoints (B, C, K, 2)
             and lines (B, C, 2, 2) in the same pixels.
         stop_loss: a sample stops (its theta is kept) once its loss is <= this value.
+        feature_camera: where the reference keypoints and lines live (full resolution), when
+            they are not at `camera`'s size.
         cosine: anneal the learning rate with a cosine schedule over `iterations`.
 
     Returns:
@@ -70,7 +73,7 @@ def refine_pose(
     history: list[float] = []
     for it in range(iterations + 1):
         theta = start + scale * z
-        loss = total_loss(render_theta(theta, camera, sides, sigma), reference, weights, keypoint_weights, lines_valid)
+        loss = total_loss(render_theta_split(theta, camera, feature_camera, sides, sigma), reference, weights, keypoint_weights, lines_valid)
         history.append(float(loss.detach().mean()))
         with torch.no_grad():
             current = loss.detach().cpu()

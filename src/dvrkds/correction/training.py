@@ -18,7 +18,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.losses import LossWeights, total_loss
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.render.tool_render import ToolRender, render_theta
+from dvrkds.render.tool_render import ToolRender, render_theta_split
 
 
 @dataclass
@@ -67,11 +67,7 @@ def weights_for(model: CorrectionNet, weights: LossWeights) -> LossWeights:
 
 def render_batch(theta: torch.Tensor, batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
     """Silhouettes at the masks' size, keypoints and lines at the features' resolution."""
-    masks = render_theta(theta, batch.camera, sides, sigma)
-    if batch.feature_camera is None:
-        return masks
-    feats = render_theta(theta, batch.feature_camera, sides, silhouettes=False)
-    return ToolRender(masks.silhouettes, feats.keypoints, feats.lines)
+    return render_theta_split(theta, batch.camera, batch.feature_camera, sides, sigma)
 
 
 def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:

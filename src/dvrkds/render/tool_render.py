@@ -72,6 +72,22 @@ def render_theta(
     return render_frames(theta_to_frames(theta), camera, sides, sigma, silhouettes)
 
 
+def render_theta_split(
+    theta: torch.Tensor,
+    mask_camera: StereoCamera,
+    feature_camera: StereoCamera | None,
+    sides: tuple[str, ...] = ("left", "right"),
+    sigma: float = 1.0,
+) -> ToolRender:
+    """Silhouettes at `mask_camera`'s size, keypoints and lines at `feature_camera`'s (the full
+    resolution, where detectors run; `mask_camera` when None)."""
+    masks = render_theta(theta, mask_camera, sides, sigma)
+    if feature_camera is None:
+        return masks
+    feats = render_theta(theta, feature_camera, sides, silhouettes=False)
+    return ToolRender(masks.silhouettes, feats.keypoints, feats.lines)
+
+
 def _face_materials() -> tuple[np.ndarray, np.ndarray]:
     colors = np.array([c.color for c in LND_CAPSULES], dtype=np.float64)
     shininess = np.array([c.shininess for c in LND_CAPSULES], dtype=np.float64)
