@@ -1,0 +1,52 @@
+"""Multi-process training with DistributedDataParallel, launched by `torchrun` (one process per GPU,
+or several CPU processes with the gloo backend). Each rank trains on its own share of the batches;
+DDP averages gradients so the replicas stay identical."""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+
+import torch
+import torch.distributed as dist
+
+
+def world() -> tuple[int, int, int]:
+    """(rank, local_rank, world_size) from torchrun's environment; (0, 0, 1) without it."""
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("LOCAL_RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+
+
+@contextmanager
+def process_group():
+    """Initialise the default process group when launched by torchrun (nccl on CUDA, else gloo)."""
+    rank, local_rank, size = world()
+    if size == 1:
+        yield torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    dist.init_process_group(backend)
+    device = torch.device(f"cuda:{local_rank}") if backend == "nccl" else torch.device("cpu")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    try:
+        yield device
+    finally:
+        dist.destroy_process_group()
+
+
+def wrap(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+    """The model on its device, in DDP when there is more than one process."""
+    model = model.to(device)
+    if world()[2] > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        return DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    return model
+
+
+def shard(items: list, rank: int | None = None, size: int | None = None) -> list:
+    """This rank's share of a list (round robin)."""
+    r, _, s = world()
+    rank = r if rank is None else rank
+    size = s if size is None else size
+    return items[rank::size]

@@ -1,0 +1,35 @@
+"""DistributedDataParallel training on the CPU: two gloo processes launched by torchrun end with
+identical parameters after training on different batches (gradients were averaged)."""
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_gloo_processes_stay_in_sync(tmp_path):
+    worker = Path(__file__).with_name("ddp_worker.py")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
+           f"--master_port={_free_port()}", str(worker), str(tmp_path / "rank")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert (a["size"], b["size"]) == (2, 2)
+    assert torch.equal(a["params"], b["params"])
+    # and training moved them (from the same seed-0 initialisation)
+    torch.manual_seed(0)
+    from dvrkds.correction.model import CorrectionNet, ModelConfig
+
+    init = CorrectionNet(ModelConfig(depth=1, dim=32, mlp_hidden=32, fusion_hidden=32, dropout=0.0))
+    torch.nn.init.normal_(init.fusion[-1].weight, std=0.01)
+    flat = torch.cat([p.detach().reshape(-1) for p in init.parameters()])
+    assert not torch.equal(flat, a["params"])
