@@ -230,3 +230,17 @@ def test_stage_environment_contract(tmp_path):
     # Outside the engine the helper falls back to the declared paths and the whole params.yaml.
     ctx = StageContext.from_env({"DVRKDS_ROOT": str(ws)})
     assert ctx.out("env.json") == ws / "env.json" and ctx.param("sync.rate_hz") == 30 and ctx.items == []
+
+
+def test_python_in_a_cmd_is_the_interpreter_running_dvrkds(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "stages.yaml").write_text(
+        "stages:\n  which:\n    cmd: python -c \"import sys; open('out.txt', 'w').write(sys.executable)\"\n    outs: [out.txt]\n")
+    (tmp_path / "params.yaml").write_text("{}\n")
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-c", "from dvrkds.cli import main; main()", "run"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out.txt").read_text() == sys.executable

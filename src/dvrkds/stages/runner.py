@@ -288,6 +288,10 @@ class Runner:
         cpath = rdir / f"{st.name}.context.json"
         cpath.write_text(json.dumps(ctx, indent=1, default=str))
         job.env = dict(os.environ)
+        # `python` in a cmd is the interpreter running dvrkds (as in an activated virtual env)
+        bindir = os.path.dirname(sys.executable)
+        if job.env.get("PATH", "").split(os.pathsep)[0] != bindir:
+            job.env["PATH"] = bindir + os.pathsep + job.env.get("PATH", "")
         job.env.update({
             "DVRKDS_ROOT": str(self.root), "DVRKDS_STAGE": st.name, "DVRKDS_JOBS": str(self.jobs),
             "DVRKDS_PARAMS": json.dumps(flat, default=str), "DVRKDS_OUTS": json.dumps(ctx["outs"]),
