@@ -105,8 +105,10 @@ def feature_vector(
         theta_obs: (B, 10); width, height: the image size those pixels refer to.
 
     Returns:
-        (B, F): keypoints as (x / W - 0.5, y / H - 0.5), lines as (cos 2theta, sin 2theta,
-        rho / diagonal) (continuous across the theta wrap), theta_obs / THETA_SCALE.
+        (B, F): keypoints as (x / W - 0.5, y / H - 0.5) and their reference-minus-rendered
+        differences in units of 2 % of the width (the small numbers that carry the error), lines as
+        (cos 2theta, sin 2theta, rho / diagonal) (continuous across the theta wrap),
+        theta_obs / THETA_SCALE.
     """
     B = theta_obs.shape[0]
     parts = []
@@ -114,6 +116,7 @@ def feature_vector(
         size = torch.tensor([width, height], dtype=theta_obs.dtype, device=theta_obs.device)
         for kp in (keypoints_ref, keypoints_obs):
             parts.append((kp / size - 0.5).clamp(-3, 3).reshape(B, -1))
+        parts.append(((keypoints_ref - keypoints_obs) / (0.02 * width)).clamp(-10, 10).reshape(B, -1))
     if use_edges:
         diag = math.hypot(width, height)
         for ln in (lines_ref, lines_obs):
@@ -135,7 +138,7 @@ class CorrectionNet(nn.Module):
         K = 6
         n_features = THETA_DIM
         if cfg.use_keypoints:
-            n_features += 2 * C * K * 2
+            n_features += 3 * C * K * 2
         if cfg.use_edges:
             n_features += 2 * C * 2 * 3
         self.vit = ViTEncoder(2 * C, cfg) if cfg.use_masks else None

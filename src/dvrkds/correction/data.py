@@ -1,0 +1,126 @@
+"""From Parquet shards to model-ready frames: masks decoded once and resized to the model's image
+size (kept as uint8), keypoints, lines and theta_obs as float32, grouped by calibration set (one
+rectified camera per batch)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import cv2
+import numpy as np
+import torch
+
+from dvrkds.camera.model import StereoCamera
+from dvrkds.correction.training import FrameBatch
+from dvrkds.dataset.reader import ShardReader
+
+COLUMNS = ["trajectory", "scenario", "calib_set", "frame_index", "stamp_ns", "theta_obs", "T_cam_eef_obs",
+           "T_cam_eef_gt", "jaw_gt", "gt_valid", "keypoints_left", "keypoints_right", "keypoint_conf_left",
+           "keypoint_conf_right", "lines_left", "lines_right", "lines_valid_left", "lines_valid_right",
+           "mask_left", "mask_right"]
+
+
+def camera_from_projection(P_left, P_right, width: int, height: int) -> StereoCamera:
+    """The rectified pair of a calibration set from its 3x4 projection matrices."""
+    P_left, P_right = np.asarray(P_left, dtype=float).reshape(3, 4), np.asarray(P_right, dtype=float).reshape(3, 4)
+    return StereoCamera(int(width), int(height), float(P_left[0, 0]), float(P_left[1, 1]), float(P_left[0, 2]),
+                        float(P_left[1, 2]), float(-P_right[0, 3] / P_right[0, 0]))
+
+
+@dataclass
+class FrameSet:
+    """Frames of some trajectories, in shard order, at the model's image size."""
+
+    trajectory: np.ndarray  # (N,) str
+    scenario: np.ndarray
+    calib_set: np.ndarray
+    frame_index: np.ndarray
+    stamp_ns: np.ndarray
+    masks: np.ndarray  # (N, 2, H, W) uint8 0..255
+    keypoints: np.ndarray  # (N, 2, 6, 2) full-resolution px
+    keypoint_conf: np.ndarray  # (N, 2, 6)
+    lines: np.ndarray  # (N, 2, 2, 2)
+    lines_valid: np.ndarray  # (N, 2)
+    theta_obs: np.ndarray  # (N, 10)
+    T_obs: np.ndarray  # (N, 4, 4)
+    T_gt: np.ndarray  # (N, 4, 4)
+    gt_valid: np.ndarray  # (N,)
+    cameras: dict[str, StereoCamera]  # full resolution, per calibration set
+
+    def __len__(self) -> int:
+        return len(self.trajectory)
+
+    def subset(self, keep: np.ndarray) -> "FrameSet":
+        fields = {k: (v[keep] if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return FrameSet(**fields)
+
+    def trajectories(self) -> list[str]:
+        return list(dict.fromkeys(self.trajectory.tolist()))
+
+    def batch(self, idx: np.ndarray, width: int, height: int, min_conf: float = 0.0) -> FrameBatch:
+        """A FrameBatch of rows idx (all of one calibration set)."""
+        sets = set(self.calib_set[idx].tolist())
+        if len(sets) != 1:
+            raise ValueError(f"a batch mixes calibration sets {sorted(sets)}")
+        full = self.cameras[sets.pop()]
+        conf = torch.as_tensor(self.keypoint_conf[idx], dtype=torch.float32)
+        return FrameBatch(
+            masks=torch.as_tensor(self.masks[idx], dtype=torch.float32) / 255.0,
+            keypoints=torch.as_tensor(self.keypoints[idx], dtype=torch.float32),
+            lines=torch.as_tensor(self.lines[idx], dtype=torch.float32),
+            theta_obs=torch.as_tensor(self.theta_obs[idx], dtype=torch.float32),
+            camera=full.resized(width, height),
+            keypoint_weights=(conf > min_conf).float(),
+            lines_valid=torch.as_tensor(self.lines_valid[idx]),
+            theta_true=None,
+            feature_camera=full,
+        )
+
+    def batches(self, batch_size: int, width: int, height: int, shuffle: bool = False, seed: int = 0,
+                fraction: float = 1.0) -> Iterator[FrameBatch]:
+        """Batches grouped by calibration set; shuffled (and subsampled to `fraction`) for training."""
+        rng = np.random.default_rng(seed)
+        for name in sorted(set(self.calib_set.tolist())):
+            idx = np.flatnonzero(self.calib_set == name)
+            if shuffle:
+                idx = rng.permutation(idx)
+                idx = idx[: max(1, int(round(len(idx) * fraction)))]
+            for start in range(0, len(idx), batch_size):
+                yield self.batch(idx[start:start + batch_size], width, height)
+
+
+def load_frames(root, split, width: int, height: int, scenario=None, trajectory=None) -> FrameSet:
+    """Read the shards of `split` into a FrameSet with masks at width x height."""
+    reader = ShardReader(root, split=split, scenario=scenario, trajectory=trajectory)
+    info = reader.info
+    cameras = {name: camera_from_projection(c["P_left"], c["P_right"], c["width"], c["height"])
+               for name, c in info.get("calibration_sets", {}).items() if "P_left" in c}
+    parts: dict[str, list] = {k: [] for k in COLUMNS}
+    masks = []
+    for b in reader.iter_batches(256, COLUMNS):
+        for k in COLUMNS:
+            if not k.startswith("mask_"):
+                parts[k].append(b[k])
+        m = np.empty((len(b["trajectory"]), 2, height, width), np.uint8)
+        for i in range(len(m)):
+            for c, side in enumerate(("left", "right")):
+                img = cv2.imdecode(np.frombuffer(b[f"mask_{side}"][i], np.uint8), cv2.IMREAD_GRAYSCALE)
+                m[i, c] = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+        masks.append(m)
+    cat = {k: np.concatenate(v) for k, v in parts.items() if v}
+    missing = sorted(set(cat["calib_set"].tolist()) - set(cameras))
+    if missing:
+        from dvrkds.errors import InputError
+
+        raise InputError(f"{root}/meta/info.json: no camera matrices for calibration set(s) {', '.join(missing)}")
+    return FrameSet(
+        trajectory=cat["trajectory"].astype(str), scenario=cat["scenario"].astype(str), calib_set=cat["calib_set"].astype(str),
+        frame_index=cat["frame_index"], stamp_ns=cat["stamp_ns"], masks=np.concatenate(masks),
+        keypoints=np.stack((cat["keypoints_left"], cat["keypoints_right"]), axis=1).astype(np.float32),
+        keypoint_conf=np.stack((cat["keypoint_conf_left"], cat["keypoint_conf_right"]), axis=1).astype(np.float32),
+        lines=np.stack((cat["lines_left"], cat["lines_right"]), axis=1).astype(np.float32),
+        lines_valid=np.stack((cat["lines_valid_left"], cat["lines_valid_right"]), axis=1).astype(bool),
+        theta_obs=cat["theta_obs"].astype(np.float32), T_obs=cat["T_cam_eef_obs"], T_gt=cat["T_cam_eef_gt"],
+        gt_valid=cat["gt_valid"].astype(bool), cameras=cameras,
+    )
