@@ -2,6 +2,7 @@
 ingest:
   topics: {}            # overrides of the dVRK CRTK topic names (dvrkds.bags.TopicMap keys)
   max_gap_s: 0.2        # a gap longer than this in a stream is reported in QC
+  chunk_frames: 16      # images per Parquet row group (memory holds about this many frames)
 sync:
   rate_hz: 30
   stereo_tolerance_ms: 5.0
@@ -11,19 +12,27 @@ rectify:
   interpolation: linear
 segment:
   backend: hsv          # hsv | sam2 | files
-  sam2_checkpoint: ""
-  masks_dir: ""
+  sam2_checkpoint: ""   # sam2: path of a SAM 2 checkpoint (needs the sam2 package)
+  masks_dir: ""         # files: <masks_dir>/<trajectory>/<left|right>/<pair_index:06d>.png
+  sat_min: 40           # hsv: per-image Otsu saturation threshold, clamped to [sat_min, sat_max]
+  sat_max: 120
+  open_px: 5            # hsv: opening / closing kernel sizes (px)
+  close_px: 5
+  min_area_px: 300      # hsv: smaller connected components are dropped
+  edge_chroma: 0.55     # hsv: edges grown to where chroma < this x the local background's (0: off)
+  edge_px: 5            # hsv: ... within a band of this kernel size (px)
 features:
   canny_low: 50
   canny_high: 150
-  hough_threshold: 40
-  min_likelihood: 0.6
+  hough_threshold: 20   # HoughLines votes (1 px, 1 deg cells); candidates are then refined by least squares
+  min_likelihood: 0.6   # DeepLabCut keypoints below this likelihood get confidence 0
 labels:
-  max_dropout_s: 0.25
-  process_noise_pos: 0.5     # m/s^2 (white-acceleration model)
-  process_noise_rot: 5.0     # rad/s^2
-  measurement_noise_pos: 0.00012
-  measurement_noise_rot: 0.002
+  max_dropout_s: 0.25        # a frame whose tracker gap (any marker) is longer than this gets gt_valid false
+  process_noise_pos: 0.005   # white-acceleration density, m/s^2/sqrt(Hz) (constant-velocity Kalman + RTS)
+  process_noise_rot: 0.1     # rad/s^2/sqrt(Hz), on the sign-continuous quaternion (x 1/2 per component)
+  measurement_noise_pos: 0.00012   # tracker position noise per axis, m
+  measurement_noise_rot: 0.002     # tracker rotation noise per axis, rad
+  interpolation: smoother    # smoother: the RTS estimate at each frame stamp | slerp: between smoothed samples
 split:
   seed: 0
   ratios: [0.7, 0.1, 0.2]

@@ -76,6 +76,6 @@ stages:
   shards:
     desc: Parquet shards (Hugging Face naming) with meta/info.json and meta/stats.json
     cmd: python pipeline/shards.py
-    deps: [data/raw/manifest.yaml, data/work/sync, data/work/segment, data/work/features, data/work/labels, data/work/split.yaml, calib, pipeline/shards.py]
+    deps: [data/raw/manifest.yaml, data/work/sync, data/work/rectify, data/work/segment, data/work/features, data/work/labels, data/work/split.yaml, calib, pipeline/shards.py]
     params: [shards]
     outs: [data/shards]

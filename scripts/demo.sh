@@ -4,4 +4,4 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/env.sh"
 cd "$root"
-exec .venv/bin/dvrkds demo "$@"
+exec .venv/bin/dvrkds demo -w "$root" "$@"

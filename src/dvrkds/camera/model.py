@@ -9,9 +9,12 @@ P[0, 3] = -fx * baseline (ROS camera_calibration convention).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:  # torch is imported where it is used, so that OpenCV-only users start fast
+    import torch
 
 # Depth below which a point is treated as behind the camera (m).
 NEAR_PLANE_M = 1e-3
@@ -75,6 +78,8 @@ class StereoCamera:
 def camera_eye(camera: StereoCamera, side: str, like: torch.Tensor) -> torch.Tensor:
     """(3,) optical centre of 'left' or 'right' in the left camera frame, as a tensor like `like`;
     differentiable in the baseline when the camera holds tensors."""
+    import torch
+
     zero = torch.zeros((), dtype=like.dtype, device=like.device)
     if side == "left":
         return torch.stack((zero, zero, zero))
@@ -96,6 +101,8 @@ def project_points(points: torch.Tensor, camera: StereoCamera, side: str = "left
         negative ones included. Depth is clamped at NEAR_PLANE_M so gradients stay finite.
         The camera's fields may be tensors, for gradients with respect to the camera.
     """
+    import torch  # noqa: F401
+
     x = points[..., 0]
     if side == "right":
         x = x - camera.baseline
@@ -109,4 +116,6 @@ def project_points(points: torch.Tensor, camera: StereoCamera, side: str = "left
 
 def project_stereo(points: torch.Tensor, camera: StereoCamera) -> torch.Tensor:
     """(B, N, 3) left-frame points -> (B, 2, N, 2) pixels in the left (0) and right (1) images."""
+    import torch
+
     return torch.stack((project_points(points, camera, "left"), project_points(points, camera, "right")), dim=1)

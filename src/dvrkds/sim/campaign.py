@@ -97,7 +97,10 @@ def simulate_campaign(out: Path, calib_out: Path, cfg: CampaignConfig, on_progre
         rigs[name].write_calibration(calib_out / name)
     summaries: dict[str, RecordingSummary] = {}
     if cfg.jobs > 1 and len(specs) > 1:
-        with ProcessPoolExecutor(max_workers=cfg.jobs) as pool:
+        import multiprocessing as mp
+
+        # spawn: forking a process whose torch / OpenCV thread pools have started can deadlock
+        with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=mp.get_context("spawn")) as pool:
             for summary in pool.map(_record_one, [(s, cfg.seed, out, 1) for s in specs]):
                 summaries[summary.trajectory] = summary
                 if on_progress:

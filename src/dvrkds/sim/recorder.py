@@ -125,6 +125,11 @@ def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes]]:
     return i, images, masks
 
 
+def _init_frame_worker(state: dict) -> None:
+    _FRAME_STATE.clear()
+    _FRAME_STATE.update(state)
+
+
 def _frames_in_order(n: int, jobs: int):
     if jobs <= 1 or n < 16:
         for i in range(n):
@@ -132,8 +137,11 @@ def _frames_in_order(n: int, jobs: int):
         return
     import multiprocessing as mp
 
-    with mp.get_context("fork").Pool(jobs) as pool:
-        yield from pool.imap(_render_frame, range(n), chunksize=4)
+    # spawn, not fork: the parent's OpenMP / OpenCV thread pools do not survive a fork safely
+    state = {k: v for k, v in _FRAME_STATE.items() if k != "imager"}
+    state["imager"] = None
+    with mp.get_context("spawn").Pool(jobs, initializer=_init_frame_worker, initargs=(state,)) as pool:
+        yield from pool.imap(_render_frame, range(n), chunksize=8)
 
 
 def record_trajectory(spec: RecordingSpec, rig: Rig, out_dir: Path, progress=None, jobs: int = 1) -> RecordingSummary:

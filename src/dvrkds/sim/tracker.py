@@ -26,8 +26,8 @@ class TrackerNoise:
 
     position_m: float = 0.000115
     rotation_rad: float = math.radians(0.115)
-    dropout_per_s: float = 0.4
-    dropout_s: tuple[float, float] = (0.05, 0.5)
+    dropout_per_s: float = 0.15
+    dropout_s: tuple[float, float] = (0.05, 0.4)
 
 
 def noisy_poses(T: np.ndarray, rng: np.random.Generator, noise: TrackerNoise) -> np.ndarray:

@@ -1,0 +1,20 @@
+"""Stage labels: tracker ground truth + joint observation per frame -> data/work/labels/<trajectory>/
+(labels.parquet, qc.json; see dvrkds.labels.trajectory)."""
+
+from dvrkds.labels.trajectory import LabelParams, calibration_dir, make_labels, write_labels
+from dvrkds.stages.context import StageContext
+
+ctx = StageContext.from_env()
+PARAMS = LabelParams.from_params(ctx.param)
+
+
+def one(item):
+    calib = calibration_dir(ctx.root, {"trajectory": item.name, **item.vars})
+    ingest = ctx.root / "data/work/ingest" / item.name
+    sync = ctx.root / "data/work/sync" / item.name
+    table, qc = make_labels(ingest / "tracker.parquet", sync / "frames.parquet", calib / "tracker.yaml",
+                            calib / "registration.yaml", PARAMS)
+    write_labels(item.out(0), table, qc)
+
+
+ctx.map_items(one)

@@ -1,0 +1,292 @@
+"""Kalman filter + Rauch-Tung-Striebel smoothing of one tracked marker's pose stream (paper II.C).
+
+Both halves use filterpy for real: ``KalmanFilter.batch_filter`` forward, ``KalmanFilter.rts_smoother``
+backward, with a constant-velocity (white-acceleration) model per coordinate.
+
+Position: state (p, v) per axis, measurement p.
+
+Rotation: the quaternion components, made sign-continuous (q_k . q_(k-1) >= 0, so the stream is a
+continuous curve on S^3 instead of jumping between q and -q), smoothed as four constant-velocity
+coordinates, then renormalised. Why this and not a rotation vector about a moving reference: the
+filter stays linear and exactly filterpy's, it carries through dropouts with nothing else to
+interpolate, and it has no chart singularity however far the wrist rolls. It is sound here because
+the tracker noise (about 0.2 deg) and the rotation between samples (under 4 deg at 50 Hz) are small:
+over the smoother's window the sphere is flat to well below the noise, the noise of a unit quaternion
+is (half the angle) in the 3 tangent directions, and renormalising removes the radial part. (A
+second pass smoothing the rotation vectors relative to this track, i.e. a local linearisation on SO(3)
+about it, was tried and was not better: re-smoothing residuals partly undoes the smoothing.)
+
+Times are not assumed regular: the filter runs on the sorted union of the valid measurement stamps
+and the query stamps (the frame stamps), query steps carrying no measurement, so the smoothed
+estimate at a frame stamp is the constant-velocity model's interpolation (across dropouts too).
+``interpolation='slerp'`` instead smooths at the measurement stamps only and slerps (and linearly
+interpolates positions) to the query stamps.
+
+Pure numpy/filterpy; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from dvrkds.errors import InputError
+
+
+@dataclass(frozen=True)
+class SmootherParams:
+    """Noise model. process_noise_* is the white-acceleration spectral density's square root
+    (m/s^2/sqrt(Hz), rad/s^2/sqrt(Hz)); measurement_noise_* the per-axis std (m, rad)."""
+
+    process_noise_pos: float = 0.005
+    process_noise_rot: float = 0.1
+    measurement_noise_pos: float = 0.00012
+    measurement_noise_rot: float = 0.002
+    interpolation: str = "smoother"  # smoother | slerp
+
+
+# ---- small numpy SO(3) helpers -------------------------------------------------------------------
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions (x, y, z, w), any norm > 0 -> (N, 3, 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) -> (N, 4) unit quaternions (x, y, z, w), w >= 0."""
+    import torch
+
+    from dvrkds.geometry import matrix_to_quaternion
+
+    return matrix_to_quaternion(torch.as_tensor(np.asarray(R, dtype=np.float64))).numpy()
+
+
+def so3_exp(v: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors -> (N, 3, 3) (Rodrigues)."""
+    v = np.asarray(v, dtype=np.float64)
+    th2 = (v * v).sum(-1)[..., None, None]
+    th = np.sqrt(th2)
+    small = th2 < 1e-12
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / np.where(small, 1.0, th))
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / np.where(small, 1.0, th2))
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) -> (N, 3) rotation vectors (angles below pi)."""
+    R = np.asarray(R, dtype=np.float64)
+    axis = np.stack((R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]), -1)
+    s = np.linalg.norm(axis, axis=-1)  # 2 sin(theta)
+    c = np.trace(R, axis1=-2, axis2=-1) - 1.0  # 2 cos(theta)
+    th = np.arctan2(s, c)
+    scale = np.where(s < 1e-12, 0.5, th / np.where(s < 1e-12, 1.0, s))
+    return axis * scale[..., None]
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(N, 4), (N, 4) unit quaternions, (N,) fractions -> (N, 4), shortest arc."""
+    dot = (q0 * q1).sum(-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.clip(np.abs(dot), 0.0, 1.0)
+    om = np.arccos(dot)
+    so = np.sin(om)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    near = so < 1e-9
+    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * om) / np.where(near, 1.0, so))
+    w1 = np.where(near, t, np.sin(t * om) / np.where(near, 1.0, so))
+    q = w0 * q0 + w1 * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def sign_continuous(q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions -> the same rotations with q_k . q_(k-1) >= 0 throughout."""
+    q = np.array(q, dtype=np.float64)
+    if len(q) < 2:
+        return q
+    flips = np.cumsum(((q[1:] * q[:-1]).sum(-1) < 0).astype(np.int64)) % 2
+    q[1:][flips == 1] *= -1.0
+    return q
+
+
+# ---- the smoother --------------------------------------------------------------------------------
+
+def _cv_blocks(dt: float, sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Transition F and process noise Q of a constant-velocity state (x (d), v (d)) over dt (s);
+    sigmas (d,) are the white-acceleration densities' square roots per coordinate."""
+    d = len(sigmas)
+    F = np.eye(2 * d)
+    F[:d, d:] = np.eye(d) * dt
+    s2 = np.diag(np.asarray(sigmas, dtype=np.float64) ** 2)
+    Q = np.block([[s2 * dt**3 / 3.0, s2 * dt**2 / 2.0], [s2 * dt**2 / 2.0, s2 * dt]])
+    return F, Q
+
+
+@dataclass
+class SmoothedTrack:
+    """Smoothed poses at the query times: T (M, 4, 4) in the measurements' frame, plus gap info."""
+
+    T: np.ndarray
+    gap_s: np.ndarray  # (M,) length of the measurement gap around each query time (0 at a measurement)
+
+
+def _kalman_rts(t: np.ndarray, z: np.ndarray, has_z: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Constant-velocity Kalman filter (filterpy) + RTS smoother.
+
+    Args:
+        t: (K,) times (s), increasing; z: (K, d) measurements, used where has_z (K,) is true.
+        q: (d,) process noise densities' square roots; r: (d,) measurement noise stds.
+
+    Returns:
+        (K, 2 d) smoothed states (x, v).
+    """
+    d = z.shape[1]
+    kf = KalmanFilter(dim_x=2 * d, dim_z=d)
+    kf.H = np.hstack((np.eye(d), np.zeros((d, d))))
+    kf.R = np.diag(np.asarray(r, dtype=np.float64) ** 2)
+    first = int(np.argmax(has_z))
+    kf.x = np.zeros((2 * d, 1))
+    kf.x[:d, 0] = z[first]
+    kf.P = np.diag(np.r_[np.asarray(r) ** 2 * 100.0, (np.asarray(q) * 0.5) ** 2 + 1.0])
+    Fs, Qs = [], []
+    for k in range(len(t)):
+        dt = float(t[k] - t[k - 1]) if k > first else 0.0
+        F, Q = _cv_blocks(dt, q)
+        Fs.append(F)
+        Qs.append(Q)
+    zs = [z[k].reshape(d, 1) if has_z[k] else None for k in range(len(t))]
+    xs, Ps, _, _ = kf.batch_filter(zs, Fs=Fs, Qs=Qs)
+    xs_s, _, _, _ = kf.rts_smoother(xs, Ps, Fs=Fs, Qs=Qs)
+    xs_s = xs_s.reshape(len(t), 2 * d)
+    if first > 0:  # before the first measurement: extrapolate with its smoothed velocity
+        x0 = xs_s[first]
+        xs_s[:first] = x0
+        xs_s[:first, :d] = x0[:d] + (t[:first] - t[first])[:, None] * x0[d:]
+    return xs_s
+
+
+def smooth_track(meas_ns: np.ndarray, position: np.ndarray, quaternion: np.ndarray, query_ns: np.ndarray,
+                 params: SmootherParams = SmootherParams(), name: str = "marker") -> SmoothedTrack:
+    """Smooth one marker's pose measurements and evaluate them at query stamps.
+
+    Args:
+        meas_ns: (N,) int64 stamps of the valid measurements (any order; duplicates kept once).
+        position: (N, 3) metres; quaternion: (N, 4) (x, y, z, w).
+        query_ns: (M,) int64 stamps to evaluate at (the frame stamps).
+        params: noise model and interpolation mode.
+        name: what to call the marker in error messages.
+
+    Returns:
+        SmoothedTrack with T (M, 4, 4) and the dropout length around each query time.
+    """
+    meas_ns = np.asarray(meas_ns, dtype=np.int64)
+    position = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+    quaternion = np.asarray(quaternion, dtype=np.float64).reshape(-1, 4)
+    query_ns = np.asarray(query_ns, dtype=np.int64)
+    ok = np.isfinite(position).all(1) & np.isfinite(quaternion).all(1) & (np.linalg.norm(quaternion, axis=1) > 0.5)
+    meas_ns, position, quaternion = meas_ns[ok], position[ok], quaternion[ok]
+    order = np.argsort(meas_ns, kind="stable")
+    meas_ns, position, quaternion = meas_ns[order], position[order], quaternion[order]
+    keep = np.r_[True, np.diff(meas_ns) > 0]
+    meas_ns, position, quaternion = meas_ns[keep], position[keep], quaternion[keep]
+    if len(meas_ns) < 2:
+        raise InputError(f"{name}: {len(meas_ns)} valid tracker poses; the marker is (almost) never visible")
+    if params.interpolation not in ("smoother", "slerp"):
+        raise InputError(f"labels.interpolation must be 'smoother' or 'slerp', not '{params.interpolation}'")
+
+    t0 = meas_ns[0]
+    mt = (meas_ns - t0) * 1e-9
+    qt = (query_ns - t0) * 1e-9
+    quaternion = sign_continuous(quaternion / np.linalg.norm(quaternion, axis=1, keepdims=True))
+
+    if params.interpolation == "smoother":
+        grid = np.unique(np.concatenate((mt, qt)))
+        has_z = np.isin(grid, mt)
+    else:
+        grid, has_z = mt, np.ones(len(mt), bool)
+    idx = np.searchsorted(grid, mt)
+
+    # position: constant velocity per axis
+    z = np.zeros((len(grid), 3))
+    z[idx] = position
+    xp = _kalman_rts(grid, z, has_z, np.full(3, params.process_noise_pos), np.full(3, params.measurement_noise_pos))
+    p_s = xp[:, :3]
+
+    # rotation: sign-continuous quaternion components (noise per component = half the angle)
+    zq = np.zeros((len(grid), 4))
+    zq[idx] = quaternion
+    xq = _kalman_rts(grid, zq, has_z, np.full(4, params.process_noise_rot / 2), np.full(4, params.measurement_noise_rot / 2))
+    R_s = quat_to_matrix(xq[:, :4])
+    if params.interpolation == "smoother":
+        at = np.searchsorted(grid, qt)
+        R_q, p_q = R_s[at], p_s[at]
+    else:
+        q_s = sign_continuous(matrix_to_quat(R_s))
+        hi = np.clip(np.searchsorted(mt, qt, side="right"), 1, len(mt) - 1)
+        lo = hi - 1
+        f = (qt - mt[lo]) / (mt[hi] - mt[lo])
+        p_q = p_s[lo] + (p_s[hi] - p_s[lo]) * f[:, None]
+        R_q = quat_to_matrix(slerp(q_s[lo], q_s[hi], np.clip(f, 0.0, 1.0)))
+        # beyond the ends: hold the end rotation, extrapolate position with the smoothed velocity
+        out = (f < 0) | (f > 1)
+        if out.any():
+            end = np.where(f[out] < 0, lo[out], hi[out])
+            p_q[out] = p_s[end] + xp[end, 3:6] * (qt[out] - mt[end])[:, None]
+    T = np.tile(np.eye(4), (len(query_ns), 1, 1))
+    T[:, :3, :3] = R_q
+    T[:, :3, 3] = p_q
+    return SmoothedTrack(T, dropout_lengths(meas_ns, query_ns))
+
+
+def raw_track(meas_ns: np.ndarray, position: np.ndarray, quaternion: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
+    """The unsmoothed tracker at query stamps (slerp / linear between the neighbouring raw poses):
+    the baseline the smoother is measured against. (M, 4, 4)."""
+    meas_ns = np.asarray(meas_ns, dtype=np.int64)
+    order = np.argsort(meas_ns, kind="stable")
+    meas_ns = meas_ns[order]
+    position = np.asarray(position, dtype=np.float64)[order]
+    q = sign_continuous(np.asarray(quaternion, dtype=np.float64)[order])
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    hi = np.clip(np.searchsorted(meas_ns, query_ns, side="right"), 1, len(meas_ns) - 1)
+    lo = hi - 1
+    f = np.clip((query_ns - meas_ns[lo]) / np.maximum(meas_ns[hi] - meas_ns[lo], 1), 0.0, 1.0)
+    T = np.tile(np.eye(4), (len(query_ns), 1, 1))
+    T[:, :3, :3] = quat_to_matrix(slerp(q[lo], q[hi], f))
+    T[:, :3, 3] = position[lo] + (position[hi] - position[lo]) * f[:, None]
+    return T
+
+
+def dropout_lengths(meas_ns: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
+    """(M,) seconds: for each query stamp, the length of the interval between the valid measurements
+    around it (inf before the first and after the last one, beyond one nominal period)."""
+    meas_ns = np.sort(np.asarray(meas_ns, dtype=np.int64))
+    query_ns = np.asarray(query_ns, dtype=np.int64)
+    hi = np.searchsorted(meas_ns, query_ns, side="left")
+    gap = np.full(len(query_ns), np.inf)
+    inside = (hi > 0) & (hi < len(meas_ns))
+    gap[inside] = (meas_ns[hi[inside]] - meas_ns[hi[inside] - 1]) * 1e-9
+    exact = (hi < len(meas_ns)) & (meas_ns[np.minimum(hi, len(meas_ns) - 1)] == query_ns)
+    gap[exact] = 0.0
+    # a little before the first / after the last measurement: twice the distance to it
+    period = float(np.median(np.diff(meas_ns))) * 1e-9 if len(meas_ns) > 1 else np.inf
+    for mask, ref in (((hi == 0) & ~exact, meas_ns[0]), (hi == len(meas_ns), meas_ns[-1])):
+        d = np.abs(query_ns[mask] - ref) * 1e-9
+        gap[mask] = np.where(d <= period, 2.0 * d, np.inf)
+    return gap

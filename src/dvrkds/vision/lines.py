@@ -1,0 +1,275 @@
+"""Shaft edge lines from a binary tool mask: Canny + Hough (OpenCV), then the two shaft edges.
+
+`shaft_lines(mask)` -> `ShaftLines(lines (2, 2) as (theta, rho), valid)`.
+
+Convention: OpenCV's HoughLines: x cos(theta) + y sin(theta) = rho, theta in [0, pi), rectified
+pixels (same as `dvrkds.tool.line_from_points`). The two edges are returned in increasing rho.
+
+How the shaft is told from the rest of the instrument: the clevis and the jaws have straight
+edges too, nearly parallel to the shaft, and are often longer in the image than the visible
+shaft. The shaft, though, always runs out of the image (it is 40 cm long). So:
+
+1. Canny on the mask, cv2.HoughLines (1 px, 1 degree cells) for candidates; a candidate must cross
+   the image frame where the mask touches it.
+2. For each, the contiguous run of edge pixels along it that starts at the image border, cut where
+   the edge steps off its line (the shaft end, where the clevis begins; `_grow_fit`), refined by
+   least squares (cv2.fitLine), which removes the Hough quantisation. The longest run is edge 1.
+3. Edge 2: the nearly parallel candidate on the other side of the mask (the mask filled between),
+   fitted to the edge pixels along the same stretch of shaft as edge 1 (so a partly occluded edge
+   still counts), the one with most such pixels.
+4. A strict step tolerance first; if no pair is found, a looser one (ragged segmented edges).
+Frames without two such edges are reported not valid (lines NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ShaftLines:
+    lines: np.ndarray  # (2, 2) float64 (theta, rho); NaN when not valid
+    valid: bool
+    run_px: tuple[int, int] = (0, 0)  # supporting edge pixels of each line
+
+
+INVALID = ShaftLines(np.full((2, 2), np.nan), False)
+
+
+def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, size: tuple[int, int], dist: float, gap: float,
+                     border: float) -> np.ndarray | None:
+    """Edge points within `dist` of a line (`d`: their distances to it), the contiguous run of
+    them that reaches the image border, ordered from the border inwards."""
+    c, s = math.cos(theta), math.sin(theta)
+    near = pts[d < dist]
+    if len(near) < 2:
+        return None
+    t = -near[:, 0] * s + near[:, 1] * c  # position along the line
+    order = np.argsort(t)
+    near, t = near[order], t[order]
+    breaks = np.flatnonzero(np.diff(t) > gap)
+    starts = np.concatenate(([0], breaks + 1))
+    ends = np.concatenate((breaks + 1, [len(t)]))
+    W, H = size
+    best = None
+    for a, b in zip(starts, ends):
+        for k, p in enumerate((near[a], near[b - 1])):
+            if p[0] < border or p[1] < border or p[0] > W - 1 - border or p[1] > H - 1 - border:
+                if best is None or b - a > len(best):
+                    best = near[a:b] if k == 0 else near[a:b][::-1]  # from the border inwards
+                break
+    return best
+
+
+def _fit(points: np.ndarray) -> tuple[float, float]:
+    vx, vy, x0, y0 = cv2.fitLine(points.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+    theta = math.atan2(float(vx), -float(vy)) % math.pi
+    return theta, float(x0) * math.cos(theta) + float(y0) * math.sin(theta)
+
+
+def _grow_fit(run: np.ndarray, min_points: int = 16, step_px: float = 1.5, look: int = 8,
+              trim: float = 0.1) -> tuple[np.ndarray, float, float]:
+    """The part of the run (ordered from the image border inwards) that is the straight shaft edge,
+    and its line (least squares). The shaft edge ends where the clevis begins, a step of a few px:
+    the first prefix whose fitted line the next `look` points leave by more than `step_px` (their
+    median; a pixelated straight edge stays within about 0.7 px, a segmented one within 1-1.5 px). All prefixes are fitted at once
+    from cumulative sums."""
+    m = len(run)
+    if m <= min_points + look:
+        th, rh = _fit(run)
+        return run, th, rh
+    x, y = run[:, 0] - run[0, 0], run[:, 1] - run[0, 1]
+    n = np.arange(1, m + 1, dtype=np.float64)
+    mx, my = np.cumsum(x) / n, np.cumsum(y) / n
+    cxx = np.cumsum(x * x) / n - mx * mx
+    cyy = np.cumsum(y * y) / n - my * my
+    cxy = np.cumsum(x * y) / n - mx * my
+    phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # direction of each prefix's line
+    nx, ny = -np.sin(phi), np.cos(phi)
+    off = nx * mx + ny * my
+    ks = np.arange(min_points, m - look + 1)  # prefix lengths
+    idx = ks[:, None] + np.arange(look)[None, :]  # the next points
+    res = np.abs(x[idx] * nx[ks - 1, None] + y[idx] * ny[ks - 1, None] - off[ks - 1, None])
+    res = np.median(res, axis=1)
+    bad = np.flatnonzero(res > step_px)
+    k = int(ks[bad[0]]) if len(bad) else m
+    if len(bad):  # the edge bends into the step over a few px before the detector fires: trim them
+        k = max(min_points, k - max(look, int(trim * k)))
+    th, rh = _fit(run[:k])
+    return run[:k], th, rh
+
+
+def _same_branch(theta: float, rho: float, ref_theta: float) -> tuple[float, float]:
+    """(theta, rho) expressed with the theta branch nearest ref_theta (may leave [0, pi))."""
+    if theta - ref_theta > math.pi / 2:
+        return theta - math.pi, -rho
+    if ref_theta - theta > math.pi / 2:
+        return theta + math.pi, -rho
+    return theta, rho
+
+
+def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int):
+    """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
+    edges = cv2.Canny(mask, canny_low, canny_high)
+    found = cv2.HoughLines(edges, 1, math.pi / 180, int(hough_threshold))
+    if found is None:
+        return None
+    H, W = mask.shape
+    exits = _border_pixels(mask)
+    if len(exits) == 0:
+        return None  # the shaft always leaves the image; nothing does here
+    nz = cv2.findNonZero(edges)
+    if nz is None:
+        return None
+    pts = nz.reshape(-1, 2).astype(np.float64)  # (x, y) in row-major order, as np.nonzero gives
+    found = found[:candidates, 0, :].astype(np.float64)
+    # distinct lines only (HoughLines returns the same edge from neighbouring cells)
+    keep: list[int] = []
+    for i, (rho, theta) in enumerate(found):
+        if not any(abs(rho - found[j, 0]) < 3.0 and abs(theta - found[j, 1]) < 0.03 for j in keep):
+            keep.append(i)
+    cand = found[keep]
+    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0)]
+    runs = []
+    if len(cand):
+        dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0])  # (points, lines)
+        for k, (rho, theta) in enumerate(cand):
+            run = _run_from_border(pts, dist[:, k], float(theta), (W, H), 2.5, 4.0, 3.0)
+            if run is not None:
+                runs.append(run)
+    return pts, found, runs
+
+
+def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: list,
+                      min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0) -> ShaftLines:
+    """One pass of `shaft_lines` with the given step tolerance, on `_candidates`' output."""
+    cands = []
+    for run in runs:
+        if len(run) < min_run_px:
+            continue
+        run, th, rh = _grow_fit(run, step_px=step_px)
+        if len(run) >= min_run_px:
+            cands.append((len(run), th, rh, run))
+    if not cands:
+        return INVALID
+    cands.sort(key=lambda c: -c[0])
+    n1, t1, r1, run1 = cands[0]
+    # the other edge: along the same stretch of shaft as the first edge's run (it may be partly
+    # hidden, so it need not reach the border itself), nearly parallel, on the other side
+    d1 = np.array([-math.sin(t1), math.cos(t1)])
+    along = pts @ d1
+    t_run = run1 @ d1
+    lo, hi = float(t_run.min()), float(t_run.max())
+    span = pts[(along >= lo - 2) & (along <= hi + 2)]
+    c1 = run1.mean(axis=0)
+    best = None
+    tried: list[tuple[float, float]] = []
+    for rho, theta in found:
+        tb, rb = _same_branch(float(theta), float(rho), t1)
+        if abs(tb - t1) > math.radians(max_angle_deg):
+            continue
+        if any(abs(rb - r0) < 3.0 and abs(tb - t0) < 0.03 for r0, t0 in tried):
+            continue
+        tried.append((rb, tb))
+        if abs(_offset(c1, tb, rb) - _offset(c1, t1, r1)) < min_separation_px:
+            continue
+        th, rh, sel = float(theta), float(rho), None
+        for dist in (2.5, 1.5, 1.5):
+            d = np.abs(span[:, 0] * math.cos(th) + span[:, 1] * math.sin(th) - rh)
+            sel = span[d < dist]
+            if len(sel) < max(min_run_px // 2, 0.3 * n1):
+                sel = None
+                break
+            th, rh = _fit(sel)
+        if sel is None:
+            continue
+        tb2, rb2 = _same_branch(th, rh, t1)
+        if abs(tb2 - t1) > math.radians(max_angle_deg) or abs(_offset(c1, tb2, rb2) - _offset(c1, t1, r1)) < min_separation_px:
+            continue
+        mid = (c1 + _project(c1, tb2, rb2)) / 2
+        if not _inside(mask, mid):
+            continue
+        if best is None or len(sel) > best[0]:
+            best = (len(sel), th, rh)
+    if best is None:
+        return INVALID
+    n2, t2, r2 = best
+    lines = np.array([[t1, r1], [t2, r2]], dtype=np.float64)
+    order = np.argsort(lines[:, 1])
+    runs = (n1, n2)
+    return ShaftLines(lines[order], True, (runs[order[0]], runs[order[1]]))
+
+
+def _offset(p: np.ndarray, theta: float, rho: float) -> float:
+    return float(p[0] * math.cos(theta) + p[1] * math.sin(theta) - rho)
+
+
+def _border_pixels(mask: np.ndarray) -> np.ndarray:
+    """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image)."""
+    H, W = mask.shape
+    out = []
+    for xs, ys in ((np.arange(W), np.zeros(W, int)), (np.arange(W), np.full(W, H - 1)),
+                   (np.zeros(H, int), np.arange(H)), (np.full(H, W - 1), np.arange(H))):
+        on = mask[ys, xs] > 0
+        out.append(np.stack((xs[on], ys[on]), axis=1))
+    return np.concatenate(out).astype(np.float64)
+
+
+def _meets_exits_all(theta: np.ndarray, rho: np.ndarray, W: int, H: int, exits: np.ndarray, tol: float) -> np.ndarray:
+    """(L,) whether each line crosses the image frame within tol px of a mask pixel on the frame."""
+    c, s = np.cos(theta), np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = [(rho - y * s) / c for y in (0.0, H - 1.0)]
+        ys = [(rho - x * c) / s for x in (0.0, W - 1.0)]
+    hits = [(xs[0], np.zeros_like(rho)), (xs[1], np.full_like(rho, H - 1.0)),
+            (np.zeros_like(rho), ys[0]), (np.full_like(rho, W - 1.0), ys[1])]
+    ok = np.zeros(len(rho), bool)
+    for hx, hy in hits:
+        inside = np.isfinite(hx) & np.isfinite(hy) & (hx >= -tol) & (hx <= W - 1 + tol) & (hy >= -tol) & (hy <= H - 1 + tol)
+        if inside.any():
+            d = np.abs(exits[None, :, 0] - hx[inside, None]) + np.abs(exits[None, :, 1] - hy[inside, None])
+            ok[np.flatnonzero(inside)[d.min(axis=1) <= tol]] = True
+    return ok
+
+
+def _project(p: np.ndarray, theta: float, rho: float) -> np.ndarray:
+    n = np.array([math.cos(theta), math.sin(theta)])
+    return p - (p @ n - rho) * n
+
+
+def _inside(mask: np.ndarray, p: np.ndarray) -> bool:
+    x, y = int(round(p[0])), int(round(p[1]))
+    return 0 <= x < mask.shape[1] and 0 <= y < mask.shape[0] and mask[y, x] > 0
+
+
+def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150, hough_threshold: int = 20,
+                min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0,
+                candidates: int = 30, step_px: tuple[float, ...] = (1.5, 2.5)) -> ShaftLines:
+    """The two shaft edge lines of one (H, W) uint8 0/255 mask (see the module docstring).
+
+    Args:
+        canny_low, canny_high: cv2.Canny thresholds.
+        hough_threshold: cv2.HoughLines accumulator threshold (votes; 1 px x 1 deg cells).
+        min_run_px: the fewest edge pixels the first edge needs.
+        max_angle_deg: how far from parallel the two edges may be (perspective makes them converge).
+        min_separation_px: the least distance between the two edges.
+        step_px: where a shaft edge is taken to end (px off its line); tried in turn, strict first:
+            a strict cut keeps the fit off the clevis, a looser one still finds ragged edges.
+
+    Returns:
+        ShaftLines; `valid` is False (lines NaN) when two such edges are not found.
+    """
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    prep = _candidates(mask, canny_low, canny_high, hough_threshold, candidates)
+    if prep is None:
+        return INVALID
+    for step in step_px:
+        r = _shaft_lines_once(step, mask, *prep, min_run_px, max_angle_deg, min_separation_px)
+        if r.valid:
+            return r
+    return INVALID

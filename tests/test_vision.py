@@ -1,0 +1,162 @@
+"""dvrkds.vision: DeepLabCut import, segmentation back-ends, Hough shaft lines on synthetic masks."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from dvrkds.errors import InputError
+from dvrkds.tool import KEYPOINT_NAMES, line_from_points
+from dvrkds.vision import HsvSegmenter, dlc_keypoints, make_segmenter, read_dlc, shaft_lines
+
+
+def _dlc_frame(n=4, parts=KEYPOINT_NAMES, individuals=None, index=None):
+    rng = np.random.default_rng(0)
+    levels = [["DLC_scorer"]] + ([individuals] if individuals else []) + [list(parts), ["x", "y", "likelihood"]]
+    names = ["scorer"] + (["individuals"] if individuals else []) + ["bodyparts", "coords"]
+    cols = pd.MultiIndex.from_product(levels, names=names)
+    df = pd.DataFrame(rng.uniform(0, 600, (n, len(cols))), columns=cols, index=index)
+    return df
+
+
+@pytest.mark.parametrize("multi", [False, True])
+def test_read_dlc_csv(tmp_path, multi):
+    df = _dlc_frame(individuals=["tool1", "tool2"] if multi else None)
+    path = tmp_path / "kp.csv"
+    df.to_csv(path)
+    got = read_dlc(path)
+    assert list(got.index) == [0, 1, 2, 3] and got.columns.names == ["bodypart", "coord"]
+    assert list(dict.fromkeys(got.columns.get_level_values(0))) == list(KEYPOINT_NAMES)
+    src = df.xs("tool1", axis=1, level="individuals") if multi else df
+    assert np.allclose(got[("jaw_1_tip", "x")], src[("DLC_scorer", "jaw_1_tip", "x")])
+    xy, like = dlc_keypoints(got, KEYPOINT_NAMES)
+    assert xy.shape == (4, 6, 2) and like.shape == (4, 6)
+
+
+def test_read_dlc_labeled_data_index(tmp_path):
+    df = _dlc_frame(n=2, index=["labeled-data/v/img0007.png", "labeled-data/v/img0012.png"])
+    df = df.drop(columns="likelihood", level="coords")
+    df.to_csv(tmp_path / "CollectedData_me.csv")
+    got = read_dlc(tmp_path / "CollectedData_me.csv")
+    assert list(got.index) == [7, 12] and (got[("shaft_end", "likelihood")] == 1.0).all()
+
+
+def test_read_dlc_h5(tmp_path):
+    pytest.importorskip("tables")
+    df = _dlc_frame()
+    df.to_hdf(tmp_path / "kp.h5", key="df_with_missing")
+    assert np.allclose(read_dlc(tmp_path / "kp.h5").to_numpy(), read_dlc_csv_equiv(df, tmp_path))
+
+
+def read_dlc_csv_equiv(df, tmp_path):
+    df.to_csv(tmp_path / "same.csv")
+    return read_dlc(tmp_path / "same.csv").to_numpy()
+
+
+def test_dlc_other_body_parts(tmp_path):
+    parts = list(KEYPOINT_NAMES[:5]) + ["nose"]
+    _dlc_frame(parts=parts).to_csv(tmp_path / "kp.csv")
+    with pytest.raises(InputError) as err:
+        dlc_keypoints(read_dlc(tmp_path / "kp.csv"), KEYPOINT_NAMES)
+    msg = str(err.value)
+    assert "kp.csv" in msg and "missing: jaw_2_tip" in msg and "unexpected: nose" in msg and "\n" not in msg
+
+
+def test_read_dlc_bad_files(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        read_dlc(tmp_path / "none.csv")
+    (tmp_path / "x.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(InputError, match="x.csv"):
+        read_dlc(tmp_path / "x.csv")
+
+
+def _tool_scene(angle_deg=20.0, width=60.0, seed=0):
+    """A saturated textured background with a dark grey shaft (a band leaving the bottom of the
+    image) ending in a narrower light clevis; returns (bgr, true mask, true (2, 2) lines)."""
+    rng = np.random.default_rng(seed)
+    H, W = 480, 640
+    img = np.zeros((H, W, 3), np.uint8)
+    img[:] = (150, 120, 30)
+    img = np.clip(img * (1 + 0.1 * rng.standard_normal((H, W, 1))), 0, 255).astype(np.uint8)
+    a = math.radians(angle_deg)
+    d = np.array([math.sin(a), -math.cos(a)])  # from the bottom towards the tip
+    n = np.array([d[1], -d[0]])
+    base = np.array([300.0, 520.0])
+    tip = base + 330 * d
+    mask = np.zeros((H, W), np.uint8)
+    shaft = [base + n * width / 2, tip + n * width / 2, tip - n * width / 2, base - n * width / 2]
+    clevis = [tip + n * width * 0.4, tip + 80 * d + n * width * 0.4, tip + 80 * d - n * width * 0.4, tip - n * width * 0.4]
+    cv2.fillConvexPoly(mask, np.round(np.array(shaft) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+    cv2.fillConvexPoly(mask, np.round(np.array(clevis) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+    clevis_only = np.zeros_like(mask)
+    cv2.fillConvexPoly(clevis_only, np.round(np.array(clevis) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+    img[mask > 0] = (52, 50, 48)
+    img[clevis_only > 0] = (170, 172, 176)
+    img = cv2.GaussianBlur(img, (0, 0), 0.7)
+    import torch
+    lines = [line_from_points(torch.tensor(base + s * n * width / 2), torch.tensor(tip + s * n * width / 2)).numpy() for s in (1, -1)]
+    return img, mask, np.array(lines)
+
+
+def _line_err(est, tru):
+    """(max angle error, max rho error) of the better of the two edge orderings; a line on the
+    other theta branch (theta +- pi) has its rho negated."""
+    def one(e, t):
+        if abs(e[0] - t[0]) > math.pi / 2:
+            e = (e[0] - math.copysign(math.pi, e[0] - t[0]), -e[1])
+        return abs(e[0] - t[0]), abs(e[1] - t[1])
+    errs = [[one(est[i], tru[j]) for i, j in zip((0, 1), perm)] for perm in ((0, 1), (1, 0))]
+    best = min(errs, key=lambda e: sum(a * 100 + r for a, r in e))
+    return max(a for a, _ in best), max(r for _, r in best)
+
+
+@pytest.mark.parametrize("angle", [-30.0, 0.5, 20.0, 60.0])
+def test_shaft_lines_pick_the_shaft_edges(angle):
+    _, mask, truth = _tool_scene(angle)
+    r = shaft_lines(mask)
+    assert r.valid
+    assert r.lines[0, 1] <= r.lines[1, 1] and np.all((r.lines[:, 0] >= 0) & (r.lines[:, 0] < math.pi))
+    da, dr = _line_err(r.lines, truth)
+    assert math.degrees(da) < 0.3 and dr < 1.5
+
+
+def test_shaft_lines_invalid_without_a_shaft():
+    mask = np.zeros((480, 640), np.uint8)
+    assert not shaft_lines(mask).valid
+    cv2.circle(mask, (320, 240), 40, 255, -1)  # a blob that does not leave the image
+    r = shaft_lines(mask)
+    assert not r.valid and np.isnan(r.lines).all()
+
+
+def test_hsv_segmenter_on_a_synthetic_scene():
+    img, mask, _ = _tool_scene(15.0)
+    pred = HsvSegmenter().segment(img) > 0
+    t = mask > 0
+    assert (pred & t).sum() / (pred | t).sum() > 0.95
+
+
+def test_segmenter_backends(tmp_path):
+    with pytest.raises(InputError, match="backend"):
+        make_segmenter("magic")
+    try:
+        import sam2  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match="sam2 package"):
+            make_segmenter("sam2", sam2_checkpoint="x.pt")
+    else:
+        with pytest.raises(InputError, match="sam2_checkpoint"):
+            make_segmenter("sam2", sam2_checkpoint=str(tmp_path / "missing.pt"))
+    with pytest.raises(InputError, match="masks_dir"):
+        make_segmenter("files", trajectory="t")
+    (tmp_path / "t" / "left").mkdir(parents=True)
+    m = np.zeros((4, 5), np.uint8)
+    m[1:3, 2:4] = 7
+    cv2.imwrite(str(tmp_path / "t" / "left" / "000003.png"), m)
+    seg = make_segmenter("files", trajectory="t", masks_dir=str(tmp_path))
+    assert np.array_equal(seg.segment(np.zeros((4, 5, 3), np.uint8), "left", 3), np.where(m > 0, 255, 0))
+    with pytest.raises(InputError, match="000004.png"):
+        seg.segment(np.zeros((4, 5, 3), np.uint8), "left", 4)
