@@ -1,0 +1,54 @@
+"""Recalibration end to end: editing calib/seen/left.yaml and running `dvrkds run` again re-runs
+rectify and everything downstream for the trajectories of that calibration set only, leaves
+ingest and sync alone, and gives a byte-identical split assignment."""
+
+import shutil
+from pathlib import Path
+
+import yaml
+
+from test_labels_common import ROOT, run_dvrkds, simulate
+
+
+def _out_ids(ws: Path, stage: str) -> dict[str, tuple[int, int]]:
+    """{trajectory: (inode, mtime_ns)} of each per-item out folder of a stage."""
+    base = ws / "data" / "work" / stage
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in sorted(base.iterdir()) if p.is_dir() and not p.name.startswith(".")}
+
+
+def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstream(tmp_path):
+    raw, calib = simulate(tmp_path / "campaign", trajectories=1, duration=1.5, novel=1, scenarios=("plain", "tissue"), seed=9, jobs=1)
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    for f in ("stages.yaml", "params.yaml"):
+        shutil.copy(ROOT / f, ws / f)
+    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
+    shutil.copytree(calib, ws / "calib")
+    shutil.copytree(raw, ws / "data" / "raw")
+    run_dvrkds(ws, "run", "-j", "2", check=True)
+    assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
+    before = {s: _out_ids(ws, s) for s in ("ingest", "sync", "rectify", "segment", "features", "labels")}
+    split_before = (ws / "data" / "work" / "split.yaml").read_bytes()
+    seen = {r["trajectory"] for r in yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"] if r["calibration"] == "seen"}
+    assert seen == {"plain_000", "tissue_000"}
+
+    # a recalibration: a slightly different radial distortion in the left camera
+    left = ws / "calib" / "seen" / "left.yaml"
+    data = yaml.safe_load(left.read_text())
+    data["distortion_coefficients"]["data"][0] += 0.002
+    left.write_text(yaml.safe_dump(data, sort_keys=False))
+
+    status = run_dvrkds(ws, "status", check=True).stdout
+    assert "changed dep calib/seen/left.yaml" in status or "calib/seen/left.yaml" in status
+    r = run_dvrkds(ws, "run", "-j", "2", check=True)
+    after = {s: _out_ids(ws, s) for s in before}
+    for stage in ("ingest", "sync", "labels"):
+        assert after[stage] == before[stage], f"{stage} re-ran:\n{r.stdout}\n{r.stderr}"
+    for stage in ("rectify", "segment", "features"):
+        for name in before[stage]:
+            if name in seen:
+                assert after[stage][name] != before[stage][name], f"{stage}/{name} did not re-run"
+            else:
+                assert after[stage][name] == before[stage][name], f"{stage}/{name} (novel) re-ran"
+    assert (ws / "data" / "work" / "split.yaml").read_bytes() == split_before
+    assert "up to date" in run_dvrkds(ws, "status", check=True).stdout
