@@ -8,7 +8,7 @@ sync:
   stereo_tolerance_ms: 5.0
   max_interpolation_gap_s: 0.05
 rectify:
-  jpeg_quality: 95
+  jpeg_quality: 90      # rectified images are stored as JPEG (decoded again by segment)
   interpolation: linear
 segment:
   backend: hsv          # hsv | sam2 | files

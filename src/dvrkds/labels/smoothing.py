@@ -135,7 +135,10 @@ def _cv_blocks(dt: float, sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     F = np.eye(2 * d)
     F[:d, d:] = np.eye(d) * dt
     s2 = np.diag(np.asarray(sigmas, dtype=np.float64) ** 2)
-    Q = np.block([[s2 * dt**3 / 3.0, s2 * dt**2 / 2.0], [s2 * dt**2 / 2.0, s2 * dt]])
+    Q = np.empty((2 * d, 2 * d))
+    Q[:d, :d] = s2 * (dt**3 / 3.0)
+    Q[:d, d:] = Q[d:, :d] = s2 * (dt**2 / 2.0)
+    Q[d:, d:] = s2 * dt
     return F, Q
 
 
