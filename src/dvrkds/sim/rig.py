@@ -102,9 +102,9 @@ def _physical_camera(rng: np.random.Generator, spread: float) -> tuple[StereoCal
     ld = np.array(DVRK_SD_LEFT_DISTORTION) + np.r_[0.01 * spread * rng.standard_normal(2), 0, 0, 0]
     rd = np.array(DVRK_SD_RIGHT_DISTORTION) + np.r_[0.01 * spread * rng.standard_normal(2), 0, 0, 0]
     true = stereo_calibration_from_physical(left_intrinsics=li, right_intrinsics=ri, left_distortion=ld, right_distortion=rd)
-    # What the lab's calibration found: intrinsics within ~0.1 %, principal points within ~0.3 px.
-    li_n = li * (1 + 0.0008 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, li[2:] + 0.3 * rng.standard_normal(2)]
-    ri_n = ri * (1 + 0.0008 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, ri[2:] + 0.3 * rng.standard_normal(2)]
+    # What the lab's calibration found: focal lengths within ~0.05 %, principal points within ~0.12 px.
+    li_n = li * (1 + 0.0005 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, li[2:] + 0.12 * rng.standard_normal(2)]
+    ri_n = ri * (1 + 0.0005 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, ri[2:] + 0.12 * rng.standard_normal(2)]
     ld_n = ld + np.r_[0.003 * rng.standard_normal(2), 0, 0, 0]
     rd_n = rd + np.r_[0.003 * rng.standard_normal(2), 0, 0, 0]
     nominal = stereo_calibration_from_physical(left_intrinsics=li_n, right_intrinsics=ri_n, left_distortion=ld_n, right_distortion=rd_n)
