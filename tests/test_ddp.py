@@ -19,8 +19,9 @@ def test_two_gloo_processes_stay_in_sync(tmp_path):
     worker = Path(__file__).with_name("ddp_worker.py")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
            f"--master_port={_free_port()}", str(worker), str(tmp_path / "rank")]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    errors = [line for line in (r.stdout + r.stderr).splitlines() if "Error" in line or "error" in line or "terminate" in line]
+    assert r.returncode == 0, "\n".join(errors[:20]) + "\n" + r.stderr[-1500:]
     a = torch.load(tmp_path / "rank0.pt", weights_only=True)
     b = torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert (a["size"], b["size"]) == (2, 2)

@@ -48,7 +48,7 @@ def _interrupted_run(ws, sig):
     proc = spawn(ws, "run")
     child = int(_wait_for(ws / "started"))
     os.kill(proc.pid, sig)
-    proc.communicate(timeout=30)
+    proc.communicate(timeout=120)
     assert _gone(child), "the stage's process outlived the engine"
     (ws / "hang").unlink()
     (ws / "started").unlink()

@@ -24,7 +24,10 @@ def process_group():
         yield torch.device("cuda" if torch.cuda.is_available() else "cpu")
         return
     backend = "nccl" if torch.cuda.is_available() else "gloo"
-    dist.init_process_group(backend)
+    from datetime import timedelta
+
+    # a generous timeout: a loaded 2-core machine can keep one rank waiting for a while
+    dist.init_process_group(backend, timeout=timedelta(minutes=10))
     device = torch.device(f"cuda:{local_rank}") if backend == "nccl" else torch.device("cpu")
     if device.type == "cuda":
         torch.cuda.set_device(device)

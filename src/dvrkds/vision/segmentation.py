@@ -52,6 +52,14 @@ class HsvSegmenter:
             otsu, _ = cv2.threshold(hsv[..., 1], 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
             thr = int(np.clip(otsu, self.sat_min, self.sat_max))
         mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))  # V >= 1: not the black rectification border
+        if thr > self.sat_min and cv2.countNonZero(mask) > 0.5 * mask.size:
+            # Otsu split the saturated occluders (rings, pegs) from a moderately saturated background
+            # and took the background for the tool: split the low-saturation class again.
+            sat = hsv[..., 1]
+            low = sat[sat <= thr]
+            otsu2, _ = cv2.threshold(low.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+            thr = int(np.clip(otsu2, self.sat_min, thr - 1))
+            mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
         if self.k_open is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.k_open)
         if self.k_close is not None:
