@@ -481,11 +481,14 @@ class Runner:
         state = {n: "wait" for n in names}  # wait, running, done, failed, skipped
         running: dict[str, Job] = {}
         stop = False
-        prev_handler = None
+        prev_handler = prev_int = None
         if threading.current_thread() is threading.main_thread():
             def on_term(signum, frame):
                 raise KeyboardInterrupt
             prev_handler = signal.signal(signal.SIGTERM, on_term)
+            # A shell starts background jobs with SIGINT ignored, and Python then never raises
+            # KeyboardInterrupt: interrupt a run whatever the inherited disposition.
+            prev_int = signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             while True:
                 # Start every ready stage, up to -j at once.
@@ -569,6 +572,8 @@ class Runner:
         finally:
             if prev_handler is not None:
                 signal.signal(signal.SIGTERM, prev_handler)
+            if prev_int is not None:
+                signal.signal(signal.SIGINT, prev_int)
             self.board.close()
             self.hasher.save()
         return res
