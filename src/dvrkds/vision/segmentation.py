@@ -70,12 +70,12 @@ class HsvSegmenter:
             if small:
                 cv2.drawContours(mask, small, -1, 0, thickness=cv2.FILLED)
         if self.edge_chroma > 0 and self.k_edge is not None:
-            mask = self._refine_edges(image, mask)
+            mask = self._refine_edges(hsv, mask)
         return mask
 
-    def _refine_edges(self, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        b, g, r = cv2.split(image)
-        chroma = cv2.subtract(cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r))
+    def _refine_edges(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        # chroma = max - min of B, G, R = S * V / 255 (one multiply instead of a split and four max/min)
+        chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
         H, W = mask.shape
         small = (max(1, W // 4), max(1, H // 4))
         bg = cv2.compare(cv2.resize(mask, small, interpolation=cv2.INTER_AREA), 128, cv2.CMP_LT)
