@@ -15,7 +15,6 @@ Run: .venv/bin/python bench/pipeline.py [--duration 60] [--scenario tissue] [--j
 from __future__ import annotations
 
 import argparse
-import os
 import resource
 import shutil
 import subprocess

@@ -1,6 +1,5 @@
 """Stage ingest: each trajectory's bag -> data/work/ingest/<trajectory>/ (see dvrkds.ingest)."""
 
-from pathlib import Path
 
 from dvrkds.errors import InputError
 from dvrkds.ingest import ingest_trajectory, topic_map_from_params

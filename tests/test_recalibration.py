@@ -39,7 +39,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
     left.write_text(yaml.safe_dump(data, sort_keys=False))
 
     status = run_dvrkds(ws, "status", check=True).stdout
-    assert "changed dep calib/seen/left.yaml" in status or "calib/seen/left.yaml" in status
+    assert "calib/seen/left.yaml" in status, status
     r = run_dvrkds(ws, "run", "-j", "2", check=True)
     after = {s: _out_ids(ws, s) for s in before}
     for stage in ("ingest", "sync", "labels"):
@@ -51,4 +51,5 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
             else:
                 assert after[stage][name] == before[stage][name], f"{stage}/{name} (novel) re-ran"
     assert (ws / "data" / "work" / "split.yaml").read_bytes() == split_before
-    assert "up to date" in run_dvrkds(ws, "status", check=True).stdout
+    lines = [line for line in run_dvrkds(ws, "status", check=True).stdout.splitlines() if line.strip()]
+    assert lines and all("up to date" in line for line in lines), lines

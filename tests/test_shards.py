@@ -17,13 +17,11 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import pytest
-import yaml
 
-from test_labels_common import fixture_workspace, run_dvrkds
+from test_labels_common import fixture_workspace
 
 from dvrkds.dataset.io import read_manifest
 from dvrkds.dataset.schema import FEATURES, shard_name
-from dvrkds.dataset.splits import assign_splits, split_document
 from dvrkds.dataset.writer import TrajectorySource, write_shards
 from dvrkds.errors import InputError
 

@@ -33,7 +33,6 @@ arrays, an image that cannot be decoded. On error out_dir is removed (nothing pa
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 from typing import Any, Mapping, Optional

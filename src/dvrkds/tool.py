@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from dvrkds.camera.model import StereoCamera, camera_eye, project_points
-from dvrkds.geometry import transform_points
 from dvrkds.kinematics.arms import WRIST_FRAME_NAMES
 
 SHAFT_RADIUS = 0.00415

@@ -121,7 +121,6 @@ def feature_vector(
         diag = math.hypot(width, height)
         for ln in (lines_ref, lines_obs):
             th, rho = ln[..., 0], ln[..., 1]
-            # the order of the two edges is arbitrary: sort by rho-normal angle per camera
             parts.append(torch.stack((torch.cos(2 * th), torch.sin(2 * th), rho / diag), dim=-1).reshape(B, -1))
     scale = torch.tensor(THETA_SCALE, dtype=theta_obs.dtype, device=theta_obs.device)
     parts.append(theta_obs / scale)

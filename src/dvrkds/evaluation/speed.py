@@ -14,7 +14,7 @@ import torch
 from dvrkds.correction.gradient_descent import refine_pose
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.correction.training import FrameBatch, predict, sides_of
+from dvrkds.correction.training import FrameBatch, predict
 from dvrkds.render.tool_render import ToolRender
 
 

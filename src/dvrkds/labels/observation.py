@@ -13,11 +13,17 @@ from dvrkds.kinematics.tables import TOOLS
 from dvrkds.registration import Registration
 
 
-def T_cam_psm_rcm(ecm_q: torch.Tensor, registration: Registration) -> torch.Tensor:
-    """(N, 4) ECM joints -> (N, 4, 4) PSM RCM frame in the rectified left camera frame."""
+def camera_to_psm_rcm(ecm_q: torch.Tensor, T_ecm_psm, T_ecmtip_cam) -> torch.Tensor:
+    """(N, 4) ECM joints, base-to-base (4, 4) and camera offset (4, 4) -> (N, 4, 4) PSM RCM frame
+    in the rectified left camera frame."""
     dtype = ecm_q.dtype
-    T_ecm_cam = ecm_fk(ecm_q) @ torch.as_tensor(registration.T_ecmtip_cam, dtype=dtype)
-    return invert_transform(T_ecm_cam) @ torch.as_tensor(registration.T_ecm_psm, dtype=dtype)
+    T_ecm_cam = ecm_fk(ecm_q) @ torch.as_tensor(T_ecmtip_cam, dtype=dtype)
+    return invert_transform(T_ecm_cam) @ torch.as_tensor(T_ecm_psm, dtype=dtype)
+
+
+def T_cam_psm_rcm(ecm_q: torch.Tensor, registration: Registration) -> torch.Tensor:
+    """(N, 4) ECM joints -> (N, 4, 4) PSM RCM frame in the camera frame, per a registration.yaml."""
+    return camera_to_psm_rcm(ecm_q, registration.T_ecm_psm, registration.T_ecmtip_cam)
 
 
 def observed_pose(psm_q, jaw, ecm_q, registration: Registration) -> tuple[np.ndarray, np.ndarray]:

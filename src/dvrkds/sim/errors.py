@@ -81,17 +81,3 @@ class JointErrorModel:
 
     def jaw_offset(self, t: np.ndarray, jaw: np.ndarray) -> np.ndarray:
         return np.full_like(jaw, self.jaw_bias)
-
-
-def perturb_transform(T: np.ndarray, rng: np.random.Generator, rot_deg: float, trans_m: float, axis_weights=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """T @ dT with dT a random rotation of about rot_deg (axis weighted per component, in T's
-    frame) and translation of about trans_m per axis."""
-    axis = rng.standard_normal(3) * np.asarray(axis_weights)
-    axis /= np.linalg.norm(axis)
-    angle = math.radians(rot_deg) * rng.uniform(0.8, 1.2)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-    dT = np.eye(4)
-    dT[:3, :3] = R
-    dT[:3, 3] = rng.normal(0, trans_m, 3)
-    return T @ dT

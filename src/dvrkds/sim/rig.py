@@ -8,7 +8,7 @@ calib/<set>/ (a registration off by a realistic amount, a camera calibration sli
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,6 @@ from dvrkds.geometry import dvrk_to_opencv_camera
 from dvrkds.kinematics.arms import ecm_fk
 from dvrkds.registration import Registration, TrackerCalibration
 from dvrkds.sim.arm import Ecm, Psm
-from dvrkds.sim.errors import perturb_transform
 from dvrkds.sim.scene import DEFAULT_ECM_Q, DEFAULT_JAW, DEFAULT_PSM_Q, Scene, psm_base_for_view
 
 

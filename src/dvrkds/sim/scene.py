@@ -14,9 +14,10 @@ import numpy as np
 import torch
 
 from dvrkds.camera.model import StereoCamera
-from dvrkds.geometry import dvrk_to_opencv_camera, invert_transform, rot_y, rot_z
+from dvrkds.geometry import dvrk_to_opencv_camera, rot_y, rot_z
 from dvrkds.kinematics.arms import ecm_fk, psm_rollbase, wrist_frames
 from dvrkds.kinematics.parametrization import theta_from_joints
+from dvrkds.labels.observation import camera_to_psm_rcm
 from dvrkds.render.tool_render import ToolRender, hard_masks, render_frames, shaded_images
 from dvrkds.sim.arm import Ecm, Psm
 
@@ -77,9 +78,7 @@ class Scene:
 
     def T_cam_psm_rcm(self, ecm_q: torch.Tensor, T_ecm_psm=None) -> torch.Tensor:
         """(B, 4) ECM joints -> (B, 4, 4) PSM RCM frame in the rectified left camera frame."""
-        T_ecm_psm = torch.as_tensor(self.T_ecm_psm if T_ecm_psm is None else T_ecm_psm, dtype=ecm_q.dtype)
-        T_ecm_cam = ecm_fk(ecm_q) @ torch.as_tensor(self.T_tip_cam, dtype=ecm_q.dtype)
-        return invert_transform(T_ecm_cam) @ T_ecm_psm
+        return camera_to_psm_rcm(ecm_q, self.T_ecm_psm if T_ecm_psm is None else T_ecm_psm, self.T_tip_cam)
 
     def wrist_frames(self, psm_q: torch.Tensor, jaw: torch.Tensor, ecm_q: torch.Tensor) -> torch.Tensor:
         """(B, 6), (B,), (B, 4) joints -> (B, 6, 4, 4) instrument wrist frames in the camera frame."""
