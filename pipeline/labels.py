@@ -1,7 +1,8 @@
 """Stage labels: tracker ground truth + joint observation per frame -> data/work/labels/<trajectory>/
 (labels.parquet, qc.json; see dvrkds.labels.trajectory)."""
 
-from dvrkds.labels.trajectory import LabelParams, calibration_dir, make_labels, write_labels
+from dvrkds.dataset.io import calibration_dir
+from dvrkds.labels.trajectory import LabelParams, make_labels, write_labels
 from dvrkds.stages.context import StageContext
 
 ctx = StageContext.from_env()

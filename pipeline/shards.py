@@ -3,10 +3,9 @@ Face naming, meta/info.json and meta/stats.json; see dvrkds.dataset.writer)."""
 
 import json
 
-from dvrkds.dataset.io import read_manifest, read_split
+from dvrkds.dataset.io import calibration_dir, read_manifest, read_split
 from dvrkds.dataset.writer import TrajectorySource, write_shards
 from dvrkds.errors import InputError
-from dvrkds.labels.trajectory import calibration_dir
 from dvrkds.stages.context import StageContext
 
 ctx = StageContext.from_env()

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, Iterator, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
-import pandas as pd
 
 from dvrkds.bags.reader import BagReader
 from dvrkds.bags.records import (
@@ -19,6 +18,9 @@ from dvrkds.bags.records import (
     pose_record,
 )
 from dvrkds.errors import InputError
+
+if TYPE_CHECKING:  # pandas costs 0.3 s to import; the stages that never need it skip it
+    import pandas as pd
 
 Converter = Callable[[Any], Any]
 
@@ -73,6 +75,8 @@ def read_table(
         row["receive_ns"] = receive_ns
         rows.append(row)
         names = names or list(row)
+    import pandas as pd
+
     if not rows:
         return pd.DataFrame({"stamp_ns": pd.Series([], dtype="int64"), "receive_ns": pd.Series([], dtype="int64")})
     columns = ["stamp_ns", "receive_ns"] + [n for n in (names or []) if n not in ("stamp_ns", "receive_ns")]

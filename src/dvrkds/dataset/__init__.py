@@ -1,11 +1,29 @@
-"""The dataset: shard schema, writer, reader, splits and a torch Dataset (DESIGN.md section 5)."""
+"""The dataset: shard schema, writer, reader, splits and a torch Dataset (DESIGN.md section 5).
 
-from dvrkds.dataset.reader import ShardReader, ShardTorchDataset, collate, shard_files, to_numpy
-from dvrkds.dataset.schema import FEATURES, SCHEMA_VERSION, SHARD_PATTERN, feature_info, shard_name, shard_schema
-from dvrkds.dataset.splits import SPLITS, assign_splits, scenario_counts, split_document
+Names are imported on first use (PEP 562), so a stage that needs only `dvrkds.dataset.io` does not
+pay for pyarrow.dataset and pandas (about 0.35 s at every stage start).
+"""
 
-__all__ = [
-    "FEATURES", "SCHEMA_VERSION", "SHARD_PATTERN", "SPLITS", "ShardReader", "ShardTorchDataset", "assign_splits",
-    "collate", "feature_info", "scenario_counts", "shard_files", "shard_name", "shard_schema", "split_document",
-    "to_numpy",
-]
+from importlib import import_module
+from typing import Any
+
+_WHERE = {
+    "ShardReader": "reader", "ShardTorchDataset": "reader", "collate": "reader", "shard_files": "reader", "to_numpy": "reader",
+    "FEATURES": "schema", "SCHEMA_VERSION": "schema", "SHARD_PATTERN": "schema", "feature_info": "schema",
+    "shard_name": "schema", "shard_schema": "schema",
+    "SPLITS": "splits", "assign_splits": "splits", "scenario_counts": "splits", "split_document": "splits",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'dvrkds.dataset' has no attribute {name!r}")
+    value = getattr(import_module(f"dvrkds.dataset.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

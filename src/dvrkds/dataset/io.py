@@ -1,4 +1,5 @@
-"""Small file helpers for the split and shards stages: the manifest, split.yaml, atomic writes."""
+"""Small file helpers for the stages: the manifest and its calibration sets, split.yaml, atomic writes.
+(Light on purpose: no pandas, torch or scipy, so a stage importing it starts fast.)"""
 
 from __future__ import annotations
 
@@ -53,3 +54,17 @@ def write_yaml_atomic(path: Path, data: dict) -> None:
 
 def write_json_atomic(path: Path, data: dict) -> None:
     _atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def calibration_dir(root: Path, record: dict, manifest: str = "data/raw/manifest.yaml") -> Path:
+    """calib/<set>/ of a manifest record, or one line naming the unknown set."""
+    name = record.get("calibration")
+    traj = record.get("trajectory", "?")
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{manifest}: trajectory {traj}: missing field 'calibration' (the calibration set under calib/)")
+    d = root / "calib" / name
+    if not d.is_dir():
+        known = sorted(p.name for p in (root / "calib").iterdir() if p.is_dir()) if (root / "calib").is_dir() else []
+        raise InputError(f"{manifest}: trajectory {traj}: unknown calibration set '{name}' (calib/{name}/ does not exist; "
+                         f"known: {', '.join(known) or 'none'})")
+    return d

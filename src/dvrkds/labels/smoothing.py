@@ -169,9 +169,12 @@ def _kalman_rts(t: np.ndarray, z: np.ndarray, has_z: np.ndarray, q: np.ndarray, 
     kf.x[:d, 0] = z[first]
     kf.P = np.diag(np.r_[np.asarray(r) ** 2 * 100.0, (np.asarray(q) * 0.5) ** 2 + 1.0])
     Fs, Qs = [], []
+    blocks: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # the few distinct steps of a tracker stream
     for k in range(len(t)):
         dt = float(t[k] - t[k - 1]) if k > first else 0.0
-        F, Q = _cv_blocks(dt, q)
+        if dt not in blocks:
+            blocks[dt] = _cv_blocks(dt, q)
+        F, Q = blocks[dt]
         Fs.append(F)
         Qs.append(Q)
     zs = [z[k].reshape(d, 1) if has_z[k] else None for k in range(len(t))]
@@ -226,17 +229,17 @@ def smooth_track(meas_ns: np.ndarray, position: np.ndarray, quaternion: np.ndarr
         grid, has_z = mt, np.ones(len(mt), bool)
     idx = np.searchsorted(grid, mt)
 
-    # position: constant velocity per axis
-    z = np.zeros((len(grid), 3))
-    z[idx] = position
-    xp = _kalman_rts(grid, z, has_z, np.full(3, params.process_noise_pos), np.full(3, params.measurement_noise_pos))
+    # one filter over 7 independent constant-velocity coordinates (half the filter steps of two):
+    # position per axis, and the sign-continuous quaternion components (noise per component = half the angle)
+    z = np.zeros((len(grid), 7))
+    z[idx, :3] = position
+    z[idx, 3:] = quaternion
+    q = np.r_[np.full(3, params.process_noise_pos), np.full(4, params.process_noise_rot / 2)]
+    r = np.r_[np.full(3, params.measurement_noise_pos), np.full(4, params.measurement_noise_rot / 2)]
+    xs = _kalman_rts(grid, z, has_z, q, r)
+    xp = np.concatenate((xs[:, 0:3], xs[:, 7:10]), axis=1)  # position, velocity
     p_s = xp[:, :3]
-
-    # rotation: sign-continuous quaternion components (noise per component = half the angle)
-    zq = np.zeros((len(grid), 4))
-    zq[idx] = quaternion
-    xq = _kalman_rts(grid, zq, has_z, np.full(4, params.process_noise_rot / 2), np.full(4, params.measurement_noise_rot / 2))
-    R_s = quat_to_matrix(xq[:, :4])
+    R_s = quat_to_matrix(xs[:, 3:7])
     if params.interpolation == "smoother":
         at = np.searchsorted(grid, qt)
         R_q, p_q = R_s[at], p_s[at]

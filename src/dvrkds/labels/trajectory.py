@@ -75,20 +75,6 @@ def _read_parquet(path: Path, columns: list[str]) -> pa.Table:
     return table
 
 
-def calibration_dir(root: Path, record: dict, manifest: str = "data/raw/manifest.yaml") -> Path:
-    """calib/<set>/ of a manifest record, or one line naming the unknown set."""
-    name = record.get("calibration")
-    traj = record.get("trajectory", "?")
-    if not isinstance(name, str) or not name:
-        raise InputError(f"{manifest}: trajectory {traj}: missing field 'calibration' (the calibration set under calib/)")
-    d = root / "calib" / name
-    if not d.is_dir():
-        known = sorted(p.name for p in (root / "calib").iterdir() if p.is_dir()) if (root / "calib").is_dir() else []
-        raise InputError(f"{manifest}: trajectory {traj}: unknown calibration set '{name}' (calib/{name}/ does not exist; "
-                         f"known: {', '.join(known) or 'none'})")
-    return d
-
-
 def make_labels(tracker_path: Path, frames_path: Path, tracker_yaml: Path, registration_yaml: Path,
                 params: LabelParams = LabelParams()) -> tuple[pa.Table, dict]:
     """Labels table (module docstring) and a QC dict for one trajectory."""

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import TYPE_CHECKING, Optional, Sequence
 
 import numpy as np
-import pandas as pd
 
 from dvrkds.errors import InputError
+
+if TYPE_CHECKING:  # pandas costs 0.3 s to import; the stages that never need it skip it
+    import pandas as pd
 
 
 def _frame_number(label) -> int:
@@ -34,6 +36,8 @@ def _frame_number(label) -> int:
 
 def read_dlc(path: str | Path, individual: Optional[str] = None) -> pd.DataFrame:
     """Read a DeepLabCut CSV or H5 file (see the module docstring)."""
+    import pandas as pd
+
     path = Path(path)
     if not path.is_file():
         raise InputError(f"DeepLabCut file {path} does not exist")

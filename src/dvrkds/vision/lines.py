@@ -94,7 +94,8 @@ def _grow_fit(run: np.ndarray, min_points: int = 16, step_px: float = 1.5, look:
     ks = np.arange(min_points, m - look + 1)  # prefix lengths
     idx = ks[:, None] + np.arange(look)[None, :]  # the next points
     res = np.abs(x[idx] * nx[ks - 1, None] + y[idx] * ny[ks - 1, None] - off[ks - 1, None])
-    res = np.median(res, axis=1)
+    res.sort(axis=1)  # the row medians (cheaper than np.median on many short rows)
+    res = res[:, (look - 1) // 2] if look % 2 else 0.5 * (res[:, look // 2 - 1] + res[:, look // 2])
     bad = np.flatnonzero(res > step_px)
     k = int(ks[bad[0]]) if len(bad) else m
     if len(bad):  # the edge bends into the step over a few px before the detector fires: trim them
@@ -128,36 +129,53 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     pts = nz.reshape(-1, 2).astype(np.float64)  # (x, y) in row-major order, as np.nonzero gives
     found = found[:candidates, 0, :].astype(np.float64)
     # distinct lines only (HoughLines returns the same edge from neighbouring cells)
+    near = (np.abs(found[:, None, 0] - found[None, :, 0]) < 3.0) & (np.abs(found[:, None, 1] - found[None, :, 1]) < 0.03)
     keep: list[int] = []
-    for i, (rho, theta) in enumerate(found):
-        if not any(abs(rho - found[j, 0]) < 3.0 and abs(theta - found[j, 1]) < 0.03 for j in keep):
+    for i in range(len(found)):
+        if not near[i, keep].any():
             keep.append(i)
     cand = found[keep]
     cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0)]
-    runs = []
-    if len(cand):
-        dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0])  # (points, lines)
-        for k, (rho, theta) in enumerate(cand):
-            run = _run_from_border(pts, dist[:, k], float(theta), (W, H), 2.5, 4.0, 3.0)
-            if run is not None:
-                runs.append(run)
-    return pts, found, runs
+    return pts, found, _BorderRuns(pts, cand, (W, H))
 
 
-def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: list,
+class _BorderRuns:
+    """The run from the border of each candidate line, computed on demand (most are never needed)
+    and kept for the second pass. `order` lists the candidates by their count of nearby edge pixels,
+    an upper bound of their run's length, most first."""
+
+    def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int]) -> None:
+        self.pts, self.cand, self.size = pts, cand, size
+        self.dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0]) if len(cand) else None
+        self.bound = (self.dist < 2.5).sum(axis=0) if len(cand) else np.zeros(0, int)
+        self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
+        self._runs: dict[int, np.ndarray | None] = {}
+
+    def run(self, k: int) -> np.ndarray | None:
+        if k not in self._runs:
+            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.size, 2.5, 4.0, 3.0)
+        return self._runs[k]
+
+
+def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: _BorderRuns,
                       min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0) -> ShaftLines:
     """One pass of `shaft_lines` with the given step tolerance, on `_candidates`' output."""
-    cands = []
-    for run in runs:
-        if len(run) < min_run_px:
+    # edge 1: the longest straight run (the first candidate of equals). A line's nearby edge pixels
+    # bound its run's length, and _grow_fit never lengthens a run: so candidates are visited by
+    # that bound and the search stops once no rest can beat the best.
+    first, first_k = None, -1
+    for k in runs.order:
+        if runs.bound[k] < min_run_px or (first is not None and runs.bound[k] < first[0]):
+            break
+        raw = runs.run(k)
+        if raw is None or len(raw) < min_run_px or (first is not None and len(raw) < first[0]):
             continue
-        run, th, rh = _grow_fit(run, step_px=step_px)
-        if len(run) >= min_run_px:
-            cands.append((len(run), th, rh, run))
-    if not cands:
+        run, th, rh = _grow_fit(raw, step_px=step_px)
+        if len(run) >= min_run_px and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
+            first, first_k = (len(run), th, rh, run), k
+    if first is None:
         return INVALID
-    cands.sort(key=lambda c: -c[0])
-    n1, t1, r1, run1 = cands[0]
+    n1, t1, r1, run1 = first
     # the other edge: along the same stretch of shaft as the first edge's run (it may be partly
     # hidden, so it need not reach the border itself), nearly parallel, on the other side
     d1 = np.array([-math.sin(t1), math.cos(t1)])
