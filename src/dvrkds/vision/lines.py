@@ -55,14 +55,15 @@ def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, size: tuple[i
     starts = np.concatenate(([0], breaks + 1))
     ends = np.concatenate((breaks + 1, [len(t)]))
     W, H = size
-    best = None
-    for a, b in zip(starts, ends):
-        for k, p in enumerate((near[a], near[b - 1])):
-            if p[0] < border or p[1] < border or p[0] > W - 1 - border or p[1] > H - 1 - border:
-                if best is None or b - a > len(best):
-                    best = near[a:b] if k == 0 else near[a:b][::-1]  # from the border inwards
-                break
-    return best
+    ends -= 1  # last point of each run
+    on_border = [(near[i, 0] < border) | (near[i, 1] < border) | (near[i, 0] > W - 1 - border) | (near[i, 1] > H - 1 - border)
+                 for i in (starts, ends)]
+    length = np.where(on_border[0] | on_border[1], ends + 1 - starts, 0)
+    j = int(np.argmax(length))  # the longest run that touches the border (the first of equals)
+    if length[j] == 0:
+        return None
+    run = near[starts[j]:ends[j] + 1]
+    return run if on_border[0][j] else run[::-1]  # from the border inwards
 
 
 def _fit(points: np.ndarray) -> tuple[float, float]:
