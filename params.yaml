@@ -39,3 +39,21 @@ split:
 shards:
   target_mb: 256
   include_images: false
+train:                  # the correction network (paper II.B-II.F; dvrkds.correction.recipes)
+  model: {image_width: 96, image_height: 72, patch: 12, dim: 64, depth: 3, heads: 4, mlp_hidden: 128, fusion_hidden: 128, dropout: 0.1}
+  loss: {mask: 1.0, keypoints: 0.05, shaft: 0.5, gamma: 0.01}   # w of eq. 3 (keypoints in px, lines in rad + gamma px)
+  sigma: 1.0            # soft-silhouette edge width (px at the model's image size)
+  batch_size: 32
+  lr: 1.0e-4            # Adam, as the paper
+  weight_decay: 1.0e-4
+  seeds: [0]            # one model per seed, the lowest validation loss kept
+  threads: 2            # torch CPU threads
+  methods: [scratch_mono, scratch, finetuned, ablation_no_masks, ablation_no_keypoints, ablation_no_edges, novel_fewshot]
+  pretrain: {epochs: 4, samples: 2048, val_samples: 256, scenes: 16, freeze_k_epochs: 1, patience: 2}   # synthetic (finetuned only); scenes: randomly placed setups
+  finetune: {epochs: 4, patience: 2}       # on the train shards (every method)
+  fewshot: {trajectories: 1, epochs: 3, patience: 2}   # novel_fewshot: on the first N novel trajectories
+evaluate:
+  splits: [test, novel]
+  batch_size: 64
+  gradient_descent: {max_iterations: 100, lr: 0.3}   # Adam on the training loss; stops at the network's mean validation loss
+  speed: {warmup: 100, frames: 600, gd_frames: 150}  # batch 1 (the paper: 1800 and 1800; see README for the full benchmark)

@@ -79,3 +79,15 @@ stages:
     deps: [data/raw/manifest.yaml, data/work/sync, data/work/rectify, data/work/segment, data/work/features, data/work/labels, data/work/split.yaml, calib, pipeline/shards.py]
     params: [shards]
     outs: [data/shards]
+  train:
+    desc: the correction network of every method, self-supervised through the renderer (synthetic pretraining, shard fine-tuning)
+    cmd: python pipeline/train.py
+    deps: [data/shards, pipeline/train.py]
+    params: [train]
+    outs: [data/models]
+  evaluate:
+    desc: every method and the gradient-descent baseline on the test and novel splits -> tables, predictions, plots, speed
+    cmd: python pipeline/evaluate.py
+    deps: [data/shards, data/models, pipeline/evaluate.py]
+    params: [train, evaluate]
+    outs: [data/reports]

@@ -70,7 +70,7 @@ def test_tiny_training_reduces_the_self_supervised_loss():
     model = CorrectionNet(cfg)
     with torch.no_grad():
         before = [float(corrector_loss(model, b, LossWeights(mask=1.0, keypoints=0.05, shaft=0.5))[0].mean()) for b in val]
-    result = fit(model, lambda: iter(train), lambda: iter(val),
+    result = fit(model, lambda epoch: iter(train), lambda: iter(val),
                  FitConfig(epochs=4, lr=1e-3, patience=10, weights=LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)))
     assert result.best_val < 0.8 * sum(before) / len(before)
     assert result.train_loss[-1] < result.train_loss[0]

@@ -1,12 +1,12 @@
 """`dvrkds demo`: the README's main job on the embedded default.
 
 1. A demo-sized simulated recording campaign (`dvrkds simulate data/raw`), unless one is there.
-2. The pipeline through the shards (`dvrkds run shards -j 2`).
+2. The pipeline through the shards, the training of every method and the evaluation
+   (`dvrkds run evaluate -j 2`): the paper's tables under data/reports/.
 3. The dataset measured against the simulator's hidden truth: label accuracy, the uncorrected
    observation's hand-eye error, segmentation IoU.
 4. The differentiable simulator: the kinematics check against the dVRK values and the recovery of
    a perturbed pose by gradient descent through the renderer, with PNGs of the rendered scene.
-The model's training and evaluation stages (the paper's tables) are not in the pipeline yet.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def demo(
     jobs: int = typer.Option(2, "--jobs", "-j", help="Worker processes."),
     iterations: int = typer.Option(300, help="Gradient-descent iterations for the pose recovery."),
 ) -> None:
-    """Simulate a campaign, run the pipeline to the shards, measure it, exercise the simulator."""
+    """Simulate a campaign, run the pipeline to the paper's tables, measure it, exercise the simulator."""
     root = workspace.resolve()
     if not (root / "stages.yaml").is_file():
         from dvrkds.errors import InputError
@@ -46,8 +46,13 @@ def demo(
     else:
         typer.echo("1. Simulated recording campaign (dvrkds simulate data/raw)")
         _dvrkds(["simulate", "data/raw", "-j", str(jobs)], root)
-    typer.echo("2. Pipeline to the shards (dvrkds run shards)")
-    _dvrkds(["run", "shards", "-j", str(jobs)], root)
+    typer.echo("2. Pipeline to the shards, training and evaluation (dvrkds run evaluate)")
+    _dvrkds(["run", "evaluate", "-j", str(jobs)], root)
+    for name in ("table1_translation", "table2_rotation", "table_novel", "table3_speed", "targets"):
+        table = root / "data/reports" / f"{name}.md"
+        if table.is_file():
+            typer.echo(f"--- data/reports/{name}.md")
+            typer.echo(table.read_text(encoding="utf-8"))
     typer.echo("3. The dataset against the hidden truth")
     for line in measure_dataset(root):
         typer.echo("   " + line)

@@ -41,9 +41,14 @@ def keypoint_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: tor
     Returns:
         (B,) loss.
     """
+    missing = ~torch.isfinite(reference).all(-1)  # (B, C, K): no detection (NaN in the shards)
+    reference = torch.where(missing[..., None], keypoints.detach(), reference)  # NaN-free, so no NaN gradients
     d = torch.sqrt(((keypoints - reference) ** 2).sum(-1) + 1e-12)
     if weights is None:
-        return d.mean(dim=(1, 2))
+        if not missing.any():
+            return d.mean(dim=(1, 2))
+        weights = torch.ones_like(d)
+    weights = torch.where(missing, torch.zeros_like(weights), weights)
     return (d * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp(min=1e-6)
 
 
@@ -78,6 +83,10 @@ def shaft_loss(
     Returns:
         (B,) loss.
     """
+    missing = ~torch.isfinite(reference).flatten(2).all(-1)  # (B, C): no edges (NaN in the shards)
+    reference = torch.where(missing[..., None, None], lines.detach(), reference)
+    if missing.any():
+        valid = (~missing).to(lines) * (1.0 if valid is None else valid.to(lines))
     same = line_distance(lines, reference, gamma).mean(-1)
     swapped = line_distance(lines, reference.flip(-2), gamma).mean(-1)
     per_camera = torch.minimum(same, swapped)  # (B, C)

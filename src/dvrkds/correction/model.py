@@ -106,7 +106,9 @@ def feature_vector(
 
     Returns:
         (B, F): keypoints as (x / W - 0.5, y / H - 0.5) and their reference-minus-rendered
-        differences in units of 2 % of the width (the small numbers that carry the error), lines as
+        differences in units of 2 % of the width (the small numbers that carry the error) and, in
+        stereo, the left-minus-right difference of the x differences (the disparity change: depth) in
+        units of 2 px, lines as
         (cos 2theta, sin 2theta, rho / diagonal) (continuous across the theta wrap),
         theta_obs / THETA_SCALE.
     """
@@ -116,7 +118,10 @@ def feature_vector(
         size = torch.tensor([width, height], dtype=theta_obs.dtype, device=theta_obs.device)
         for kp in (keypoints_ref, keypoints_obs):
             parts.append((kp / size - 0.5).clamp(-3, 3).reshape(B, -1))
-        parts.append(((keypoints_ref - keypoints_obs) / (0.02 * width)).clamp(-10, 10).reshape(B, -1))
+        diff = keypoints_ref - keypoints_obs
+        parts.append((diff / (0.02 * width)).clamp(-10, 10).reshape(B, -1))
+        if keypoints_ref.shape[1] == 2:  # stereo: the change of disparity, the depth cue, in px
+            parts.append((diff[:, 0, :, 0] - diff[:, 1, :, 0]).clamp(-20, 20) / 2.0)
     if use_edges:
         diag = math.hypot(width, height)
         for ln in (lines_ref, lines_obs):
@@ -137,7 +142,7 @@ class CorrectionNet(nn.Module):
         K = 6
         n_features = THETA_DIM
         if cfg.use_keypoints:
-            n_features += 3 * C * K * 2
+            n_features += 3 * C * K * 2 + (K if C == 2 else 0)
         if cfg.use_edges:
             n_features += 2 * C * 2 * 3
         self.vit = ViTEncoder(2 * C, cfg) if cfg.use_masks else None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import torch
@@ -82,8 +83,25 @@ def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torc
     C = len(sides)
     obs = observed_render(batch, sides, sigma)
     fc = batch.features_camera
-    return model(batch.masks[:, :C], obs.silhouettes, batch.keypoints[:, :C], obs.keypoints,
-                 batch.lines[:, :C], obs.lines, batch.theta_obs, (fc.width, fc.height))
+    keypoints, lines = network_references(batch, obs, C)
+    return model(batch.masks[:, :C], obs.silhouettes, keypoints, obs.keypoints, lines, obs.lines, batch.theta_obs,
+                 (fc.width, fc.height))
+
+
+def network_references(batch: FrameBatch, obs: ToolRender, C: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference keypoints (B, C, K, 2) and lines (B, C, 2, 2) as the network sees them: a
+    missing or low-confidence keypoint and an invalid line pair (NaN in the shards) are replaced by
+    their rendering from theta_obs, so that they read as "no difference" rather than as NaN."""
+    kp, ln = batch.keypoints[:, :C], batch.lines[:, :C]
+    kp_ok = torch.isfinite(kp).all(-1)
+    if batch.keypoint_weights is not None:
+        kp_ok &= batch.keypoint_weights[:, :C] > 0
+    ln_ok = torch.isfinite(ln).flatten(2).all(-1)
+    if batch.lines_valid is not None:
+        ln_ok &= batch.lines_valid[:, :C].bool()
+    kp = torch.where(kp_ok[..., None], kp, obs.keypoints)
+    ln = torch.where(ln_ok[..., None, None], ln, obs.lines)
+    return kp, ln
 
 
 def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights, sigma: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -108,6 +126,7 @@ class FitConfig:
     sigma: float = 1.0
     weights: LossWeights = field(default_factory=LossWeights)
     max_steps_per_epoch: int | None = None
+    seed: int = 0  # dropout and shuffling of epoch e draw from seed and e (so a resumed run is the same run)
 
 
 @dataclass
@@ -120,8 +139,30 @@ class FitResult:
     seconds: float
 
 
+class _Forward:
+    """What `corrector_loss` calls: the (possibly DDP-wrapped) module, with the bare model's cfg."""
+
+    def __init__(self, model: CorrectionNet, forward: torch.nn.Module) -> None:
+        self.cfg, self._forward = model.cfg, forward
+
+    def __call__(self, *args):
+        return self._forward(*args)
+
+
+def _all_sum(values: list[float]) -> list[float]:
+    """Sums across torchrun processes (identity in a single process)."""
+    import torch.distributed as dist
+
+    if not (dist.is_available() and dist.is_initialized()):
+        return values
+    t = torch.tensor(values, dtype=torch.float64)
+    dist.all_reduce(t)
+    return t.tolist()
+
+
 def evaluate_loss(model: CorrectionNet, batches: Iterable[FrameBatch], weights: LossWeights, sigma: float) -> float:
-    """Mean per-sample loss over batches, in eval mode, without gradients."""
+    """Mean per-sample loss over batches, in eval mode, without gradients (summed over torchrun
+    processes when each holds a share of the batches)."""
     model.eval()
     total, n = 0.0, 0
     with torch.no_grad():
@@ -129,32 +170,57 @@ def evaluate_loss(model: CorrectionNet, batches: Iterable[FrameBatch], weights: 
             loss, _ = corrector_loss(model, b, weights, sigma)
             total += float(loss.sum())
             n += len(loss)
+    total, n = _all_sum([total, float(n)])
     return total / max(n, 1)
 
 
 def fit(
     model: CorrectionNet,
-    train_batches: Callable[[], Iterator[FrameBatch]],
+    train_batches: Callable[[int], Iterator[FrameBatch]],
     val_batches: Callable[[], Iterator[FrameBatch]],
     cfg: FitConfig,
     on_epoch: Callable[[int, float, float], None] | None = None,
     optimizer: torch.optim.Optimizer | None = None,
+    resume: "str | Path | None" = None,
+    forward: torch.nn.Module | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> FitResult:
     """Adam (lr, weight decay) with early stopping on the validation loss; k frozen for the first
-    `freeze_k_epochs` epochs. Returns the curves and the best model's state (also loaded)."""
+    `freeze_k_epochs` epochs. Returns the curves and the best model's state (also loaded).
+
+    Args:
+        train_batches: epoch -> that epoch's (shuffled) training batches.
+        resume: a file stem (`dvrkds.correction.checkpoint.save_resume`): the state is written
+            after every epoch and, when present at the start, training continues from it.
+        forward: a DistributedDataParallel wrapper of `model` under torchrun (each process
+            passing its share of the batches); the bare model otherwise.
+        on_step: called after every optimiser step (progress bars).
+    """
+    from dvrkds.correction.checkpoint import load_resume, save_resume
+
     t0 = time.perf_counter()
     opt = optimizer or torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    net = _Forward(model, forward if forward is not None else model)
     best_val, best_epoch, best_state = math.inf, -1, {k: v.detach().clone() for k, v in model.state_dict().items()}
-    train_curve, val_curve = [], []
-    stale = 0
-    for epoch in range(cfg.epochs):
+    train_curve: list[float] = []
+    val_curve: list[float] = []
+    stale, start = 0, 0
+    restored = load_resume(Path(resume), model, opt) if resume is not None else None
+    if restored is not None:
+        best_state, prog = restored
+        train_curve, val_curve = list(prog["train_loss"]), list(prog["val_loss"])
+        best_val, best_epoch, stale, start = prog["best_val"], prog["best_epoch"], prog["stale"], prog["epoch"] + 1
+        if prog.get("stopped"):
+            start = cfg.epochs
+    for epoch in range(start, cfg.epochs):
+        torch.manual_seed(cfg.seed * 1000 + epoch)
         model.set_k_trainable(epoch >= cfg.freeze_k_epochs)
         model.train()
         total, n = 0.0, 0
-        for step, batch in enumerate(train_batches()):
+        for step, batch in enumerate(train_batches(epoch)):
             if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
                 break
-            loss, _ = corrector_loss(model, batch, cfg.weights, cfg.sigma)
+            loss, _ = corrector_loss(net, batch, cfg.weights, cfg.sigma)
             opt.zero_grad()
             loss.mean().backward()
             if not model.log_k.requires_grad:
@@ -162,6 +228,9 @@ def fit(
             opt.step()
             total += float(loss.detach().sum())
             n += len(loss)
+            if on_step:
+                on_step()
+        total, n = _all_sum([total, float(n)])
         train_curve.append(total / max(n, 1))
         val = evaluate_loss(model, val_batches(), cfg.weights, cfg.sigma)
         val_curve.append(val)
@@ -172,7 +241,12 @@ def fit(
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
-            if stale >= cfg.patience:
-                break
+        stop = stale >= cfg.patience
+        if resume is not None:
+            save_resume(Path(resume), model, best_state, opt, {
+                "epoch": epoch, "train_loss": train_curve, "val_loss": val_curve, "best_val": best_val,
+                "best_epoch": best_epoch, "stale": stale, "stopped": stop})
+        if stop:
+            break
     model.load_state_dict(best_state)
     return FitResult(train_curve, val_curve, best_epoch, best_val, best_state, time.perf_counter() - t0)

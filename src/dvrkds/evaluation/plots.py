@@ -74,7 +74,7 @@ def outline_overlay(image_bgr: np.ndarray, masks: dict[str, np.ndarray], path: P
     corrected cyan (paper Fig. 1)."""
     import cv2
 
-    colors = {"truth": (0, 220, 0), "uncorrected": (0, 0, 255), "corrected": (255, 255, 0)}
+    colors = {"truth": (0, 220, 0), "reference mask": (0, 220, 0), "uncorrected": (0, 0, 255), "corrected": (255, 255, 0)}
     out = image_bgr.copy()
     for name, mask in masks.items():
         contours, _ = cv2.findContours((mask > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

@@ -53,9 +53,10 @@ def time_network(model: CorrectionNet, frames: list[FrameBatch], warmup: int = 1
 
 
 def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: float, weights: LossWeights,
-                          warmup: int = 100, max_iterations: int = 100, lr: float = 0.3) -> tuple[SpeedRow, list[torch.Tensor]]:
+                          warmup: int = 100, max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0) -> tuple[SpeedRow, list[torch.Tensor]]:
     """Per-frame gradient descent warm-started from the previous frame's estimate (the first frame
-    from theta_obs), stopping at `stop_loss` or `max_iterations`. Returns the row and the estimates."""
+    from theta_obs), stopping at `stop_loss` or `max_iterations`, as
+    `dvrkds.evaluation.report.gradient_descent`. Returns the row and the estimates."""
     sides = ("left", "right") if stereo else ("left",)
     C = len(sides)
     times, iters, out = [], [], []
@@ -64,7 +65,7 @@ def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: flo
         start = f.theta_obs if previous is None else previous
         ref = ToolRender(f.masks[:, :C], f.keypoints[:, :C], f.lines[:, :C])
         t0 = time.perf_counter()
-        r = refine_pose(start, ref, f.camera, sides, weights, iterations=max_iterations, lr=lr, stop_loss=stop_loss,
+        r = refine_pose(start, ref, f.camera, sides, weights, iterations=max_iterations, lr=lr, sigma=sigma, stop_loss=stop_loss,
                         cosine=False, keypoint_weights=None if f.keypoint_weights is None else f.keypoint_weights[:, :C],
                         lines_valid=None if f.lines_valid is None else f.lines_valid[:, :C], feature_camera=f.feature_camera)
         dt = time.perf_counter() - t0

@@ -157,3 +157,25 @@ def make_rig(name: str, seed: int) -> Rig:
         T_jaw_marker[k] = T
     return Rig(name, T_ecm_psm, T_ecm_psm_nominal, T_tip_cam_true, T_tip_cam_nominal, camera_true, camera_nominal,
                psm_q0, ecm_q0, DEFAULT_JAW, T_world_tracker, T_tip_marker, T_jaw_marker)
+
+
+#: Ranges of `random_scene`'s placements (uniform): they span the seen and the novel setups'
+#: kind of variation (tilt, heading, wrist position in the view, initial joints) without being them.
+RANDOM_TILT_DEG = (50.0, 70.0)
+RANDOM_HEADING_DEG = (-70.0, 90.0)
+RANDOM_WRIST_IN_ECM = ((-0.012, 0.012), (-0.004, 0.016), (-0.170, -0.150))
+RANDOM_PSM_Q_SPREAD = np.array([0.06, 0.06, 0.0, 0.7, 0.3, 0.4])
+RANDOM_ECM_Q_SPREAD = np.array([0.05, 0.07, 0.0, 0.15])
+
+
+def random_scene(rng: np.random.Generator, camera_seed: int = 0) -> Scene:
+    """A scene with a randomly placed PSM and initial joints (domain randomisation for synthetic
+    pretraining, so that the network learns to read the images rather than one setup's bias), the
+    camera of the seen rig (`camera_seed`) and the nominal camera mounting."""
+    T_ecm_psm = psm_base_for_view(wrist_in_ecm=tuple(rng.uniform(lo, hi) for lo, hi in RANDOM_WRIST_IN_ECM),
+                                  tilt_deg=float(rng.uniform(*RANDOM_TILT_DEG)), heading_deg=float(rng.uniform(*RANDOM_HEADING_DEG)))
+    psm_q0 = np.array(DEFAULT_PSM_Q) + rng.uniform(-1, 1, 6) * RANDOM_PSM_Q_SPREAD
+    ecm_q0 = np.array(DEFAULT_ECM_Q) + rng.uniform(-1, 1, 4) * RANDOM_ECM_Q_SPREAD
+    base = make_rig("seen", camera_seed)
+    return Scene(psm=Psm(T_ecm_psm, psm_q0, jaw0=DEFAULT_JAW), ecm=Ecm(np.eye(4), ecm_q0),
+                 camera=base.camera_true.to_stereo_camera(), T_tip_cam=dvrk_to_opencv_camera())

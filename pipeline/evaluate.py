@@ -1,0 +1,228 @@
+"""Stage evaluate: every trained method and the gradient-descent baseline on the test and novel
+splits -> data/reports/ (see README "Evaluation"):
+
+  predictions/<split>/<method>.parquet   per-frame estimates (dvrkds.evaluation.report)
+  table1_translation.{md,csv,json}       paper Table I layout, test split
+  table2_rotation.{md,csv,json}          rotation RMSE, test split
+  table_novel.{md,csv,json}              novel split: zero-shot and after the few-shot fine-tune
+  table3_speed.{md,csv,json}             batch 1, warm-up, then timed frames (paper Table III)
+  targets.{md,json}                      each figure of the issue beside its target and the paper's
+  metrics.json                           per-trajectory metrics of every method and split
+  plots/*.png                            loss curves, a test trajectory, error densities, outlines
+"""
+
+import json
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+
+from dvrkds.correction.checkpoint import load_model, read_config
+from dvrkds.correction.data import load_frames
+from dvrkds.correction.recipes import TrainSettings
+from dvrkds.correction.training import predict
+from dvrkds.errors import InputError
+from dvrkds.evaluation import plots, report, speed, tables
+from dvrkds.kinematics.parametrization import theta_to_frames
+from dvrkds.render.tool_render import hard_masks
+from dvrkds.stages.context import StageContext
+
+ctx = StageContext.from_env()
+EV = ctx.param("evaluate", {}) or {}
+SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
+torch.set_num_threads(int((ctx.param("train", {}) or {}).get("threads") or max(1, ctx.jobs)))
+W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
+SHARDS, MODELS = ctx.root / "data/shards", ctx.root / "data/models"
+OUT = ctx.out("data/reports")
+(OUT / "plots").mkdir(parents=True, exist_ok=True)
+GD = dict(EV.get("gradient_descent") or {})
+GD_ITERS, GD_LR = int(GD.get("max_iterations", 100)), float(GD.get("lr", 0.3))
+SP = dict(EV.get("speed") or {})
+BATCH = int(EV.get("batch_size", 64))
+
+models = {m: load_model(MODELS / m) for m in SETTINGS.methods if (MODELS / m / "config.json").is_file()}
+configs = {m: read_config(MODELS / m) for m in models}
+if "finetuned" not in models:
+    raise InputError("data/models/finetuned: missing; train.methods must include finetuned (the evaluation's reference model)")
+
+
+def progress(label):
+    return lambda done, total: ctx.progress(done, total, label)
+
+
+def stop_loss(method):
+    return float(configs[method]["best_validation_loss"])
+
+
+all_metrics, summaries, preds_by_split, frames_by_split = {}, {}, {}, {}
+ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradient_descent", "ablation_no_masks",
+                 "ablation_no_keypoints", "ablation_no_edges"],
+        "novel": ["uncorrected", "finetuned", "gradient_descent", "novel_fewshot"]}
+for split in EV.get("splits", ["test", "novel"]):
+    frames = load_frames(SHARDS, split, W, H)
+    if len(frames) == 0:
+        print(f"evaluate: split {split} is empty; skipped", flush=True)
+        continue
+    preds = {"uncorrected": report.uncorrected(frames)}
+    for method in ROWS[split][1:]:
+        if method == "gradient_descent":
+            print(f"evaluate: {split}: gradient descent (stereo, stop at the finetuned model's validation loss "
+                  f"{stop_loss('finetuned'):.4f} or {GD_ITERS} iterations)", flush=True)
+            preds[method] = report.gradient_descent(frames, True, W, H, SETTINGS.loss, stop_loss("finetuned"), GD_ITERS, GD_LR,
+                                                    SETTINGS.sigma, progress(f"{split} gradient descent"))
+        elif method in models:
+            preds[method] = report.network(models[method], frames, BATCH, SETTINGS.sigma, progress(f"{split} {method}"))
+    for method, p in preds.items():
+        report.write_predictions(OUT / "predictions" / split / f"{method}.parquet", frames, p)
+    evaluated = frames.trajectories()
+    if split == "novel" and "novel_fewshot" in configs:
+        evaluated = list(configs["novel_fewshot"].get("evaluate_on") or evaluated)
+    per = report.per_trajectory(frames, preds, evaluated)
+    all_metrics[split] = per
+    summaries[split] = report.summaries(per)
+    preds_by_split[split], frames_by_split[split] = preds, frames
+    print(f"evaluate: {split}: " + "; ".join(f"{m} Euclidean {s['rmse_euclidean'][0]:.2f} mm" for m, s in summaries[split].items()),
+          flush=True)
+
+# ---- tables --------------------------------------------------------------------------------------
+T_HEAD = ["Method", "Metric"] + [c for c, _ in tables.TRANSLATION_COLUMNS]
+R_HEAD = ["Method"] + [c + " (deg)" for c, _ in tables.ROTATION_COLUMNS]
+NOTE = tables.NORM_NOTE + " Mean ± std across trajectories."
+if "test" in summaries:
+    s = summaries["test"]
+    tables.write_table(OUT, "table1_translation", T_HEAD, tables.translation_rows(s), s, NOTE + " Test split, stereo unless mono.")
+    tables.write_table(OUT, "table2_rotation", R_HEAD, tables.rotation_rows(s), s, "Rotation RMSE of T_cam_eef, test split.")
+if "novel" in summaries:
+    s = summaries["novel"]
+    names = {"finetuned": "finetuned (zero-shot)", "novel_fewshot": "finetuned + few-shot"}
+    s = {names.get(k, k): v for k, v in s.items()}
+    held = configs.get("novel_fewshot", {}).get("evaluate_on")
+    tables.write_table(OUT, "table_novel", T_HEAD, tables.translation_rows(s), s,
+                       NOTE + f" Novel configuration; trajectories evaluated: {', '.join(held) if held else 'all'}"
+                       + (f" (the few-shot model adapted on {', '.join(configs['novel_fewshot']['adapted_on'])})." if held else "."))
+(OUT / "metrics.json").write_text(json.dumps(all_metrics, indent=1))
+
+# ---- speed (paper Table III) ---------------------------------------------------------------------
+speed_rows = []
+if "test" in frames_by_split:
+    f = frames_by_split["test"]
+    first = f.trajectories()[0]
+    rows = np.flatnonzero(f.trajectory == first)
+    warm, n_net, n_gd = int(SP.get("warmup", 100)), int(SP.get("frames", 1800)), int(SP.get("gd_frames", 1800))
+
+    def singles(n):
+        return [f.batch(rows[[i % len(rows)]], W, H) for i in range(warm + n)]
+
+    net_frames = singles(n_net)
+    for method in ("scratch_mono", "finetuned"):
+        if method in models:
+            ctx.progress(0, 1, f"speed {method}")
+            speed_rows.append(speed.time_network(models[method], net_frames, warm, SETTINGS.sigma))
+    gd_frames = singles(n_gd)
+    for stereo, ref in ((False, "scratch_mono"), (True, "finetuned")):
+        if ref in configs:
+            ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'}")
+            row, _ = speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS, GD_LR,
+                                                 SETTINGS.sigma)
+            speed_rows.append(row)
+    speed_head = ["Mode", "Method", "Time (ms)", "Iterations", "FPS"]
+    speed_table = [[r.mode, r.method, f"{r.ms[0]:.2f} ± {r.ms[1]:.2f}", f"{r.iterations[0]:.1f} ± {r.iterations[1]:.1f}",
+                    f"{r.fps[0]:.2f} ± {r.fps[1]:.2f}"] for r in speed_rows]
+    tables.write_table(OUT, "table3_speed", speed_head, speed_table, {"rows": [r.to_dict() for r in speed_rows],
+                       "warmup": warm, "frames_network": n_net, "frames_gradient_descent": n_gd, "trajectory": first,
+                       "torch_threads": torch.get_num_threads(), "device": "cpu"},
+                       f"Batch size 1, {warm} warm-up frames, then {n_net} frames (network; its time includes rendering the "
+                       f"theta_obs masks and features) and {n_gd} frames (gradient descent) of test trajectory {first}, "
+                       f"{torch.get_num_threads()} CPU threads.")
+
+# ---- targets -------------------------------------------------------------------------------------
+def stat(split, method, key):
+    v = summaries.get(split, {}).get(method, {}).get(key)
+    return None if v is None else v[0]
+
+
+def fps(mode, method):
+    return next((r.fps[0] for r in speed_rows if r.mode == mode and r.method == method), None)
+
+
+checks = []
+
+
+def check(name, value, target, ok, paper):
+    checks.append({"figure": name, "measured": value, "target": target, "met": None if value is None else bool(ok(value)),
+                   "paper": paper})
+
+
+check("test: Euclidean error reduction, finetuned stereo (%)", stat("test", "finetuned", "reduction_rmse_euclidean"), ">= 70",
+      lambda v: v >= 70, "50.75 (norm)")
+check("test: geodesic rotation error reduction, finetuned stereo (%)", stat("test", "finetuned", "reduction_rot_rmse_geodesic"),
+      ">= 40", lambda v: v >= 40, "worse than uncorrected")
+ft, gd = stat("test", "finetuned", "rmse_euclidean"), stat("test", "gradient_descent", "rmse_euclidean")
+check("test: Euclidean RMSE finetuned / gradient descent", None if ft is None or gd is None else ft / gd, "<= 1",
+      lambda v: v <= 1, "6.33 / 6.70 (norm)")
+nf, gf = fps("Stereo", "network"), fps("Stereo", "gradient descent")
+check("stereo FPS network / gradient descent", None if nf is None or gf is None else nf / gf, ">= 10", lambda v: v >= 10,
+      "21.45 / 2.72 = 7.9")
+check("stereo network FPS, batch 1, CPU", nf, ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")
+check("novel: Euclidean error reduction, zero-shot (%)", stat("novel", "finetuned", "reduction_rmse_euclidean"), ">= 50",
+      lambda v: v >= 50, "2.37 mm norm RMSE")
+zs, fs = stat("novel", "finetuned", "rmse_euclidean"), stat("novel", "novel_fewshot", "rmse_euclidean")
+check("novel: Euclidean RMSE few-shot / zero-shot", None if zs is None or fs is None else fs / zs, "< 1", lambda v: v < 1, "-")
+(OUT / "targets.json").write_text(json.dumps(checks, indent=1))
+fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+(OUT / "targets.md").write_text(tables.markdown(
+    ["Figure", "Measured", "Target", "Met", "Paper"],
+    [[c["figure"], fmt(c["measured"]), c["target"], {True: "yes", False: "NO", None: "-"}[c["met"]], c["paper"]] for c in checks]))
+
+# ---- plots ---------------------------------------------------------------------------------------
+curves = {}
+for m in ("scratch", "finetuned"):
+    for phase, c in (configs.get(m, {}).get("curves") or {}).items():
+        curves[f"{m} {phase}"] = c
+plots.loss_curves(curves, OUT / "plots" / "loss_curves.png")
+if "test" in frames_by_split:
+    f, p = frames_by_split["test"], preds_by_split["test"]
+    t = f.trajectories()[0]
+    rows = np.flatnonzero(f.trajectory == t)
+    series = {"truth": f.T_gt[rows, :3, 3] * 1e3}
+    series.update({m: p[m].T[rows, :3, 3] * 1e3 for m in ("uncorrected", "finetuned", "gradient_descent") if m in p})
+    plots.trajectory_axes((f.stamp_ns[rows] - f.stamp_ns[rows][0]) * 1e-9, series, OUT / "plots" / "test_trajectory.png",
+                          f"T_cam_eef position, test trajectory {t}")
+errors = {}
+for split, f in frames_by_split.items():
+    ok = f.gt_valid
+    errors[split] = np.linalg.norm(f.T_obs[ok, :3, 3] - f.T_gt[ok, :3, 3], axis=1) * 1e3
+try:
+    from dvrkds.correction.data import load_frames as _load
+
+    for split in ("train", "validation"):
+        g = _load(SHARDS, split, 8, 6)
+        errors[split] = np.linalg.norm(g.T_obs[g.gt_valid, :3, 3] - g.T_gt[g.gt_valid, :3, 3], axis=1) * 1e3
+except InputError:
+    pass
+plots.error_densities({k: errors[k] for k in ("train", "validation", "test", "novel") if k in errors},
+                      OUT / "plots" / "error_densities.png")
+if "test" in frames_by_split:  # paper Fig. 1: outlines over a rectified image
+    f, p = frames_by_split["test"], preds_by_split["test"]
+    i = int(np.flatnonzero(f.trajectory == f.trajectories()[0])[len(f) // (2 * len(f.trajectories()))])
+    cam = f.cameras[f.calib_set[i]]
+    theta_obs = torch.as_tensor(f.theta_obs[i:i + 1], dtype=torch.float64)
+    img_path = ctx.root / "data/work/rectify" / f.trajectory[i] / "images.parquet"
+    image = None
+    if img_path.is_file():
+        t = pq.read_table(img_path, columns=["pair_index", "image_left"])
+        where = np.flatnonzero(t.column("pair_index").to_numpy() == f.frame_index[i])
+        if len(where):
+            image = cv2.imdecode(np.frombuffer(t.column("image_left")[int(where[0])].as_py(), np.uint8), cv2.IMREAD_COLOR)
+    ref = load_frames(SHARDS, "test", cam.width, cam.height, trajectory=f.trajectory[i])
+    j = int(np.flatnonzero(ref.frame_index == f.frame_index[i])[0])
+    if image is None:
+        image = np.full((cam.height, cam.width, 3), 60, np.uint8)
+    model = models["finetuned"]
+    theta_hat = predict(model, f.batch(np.array([i]), W, H), SETTINGS.sigma).double()
+    masks = {"reference mask": ref.masks[j, 0],
+             "uncorrected": hard_masks(theta_to_frames(theta_obs), cam, ("left",))[0, 0],
+             "corrected": hard_masks(theta_to_frames(theta_hat), cam, ("left",))[0, 0]}
+    plots.outline_overlay(image, masks, OUT / "plots" / "outlines.png")
+print("evaluate: " + "; ".join(f"{c['figure']}: {fmt(c['measured'])} (target {c['target']})" for c in checks), flush=True)

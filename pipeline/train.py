@@ -1,0 +1,70 @@
+"""Stage train: the correction network of every method in params.yaml train.methods, trained on the
+shards (self-supervised; see dvrkds.correction.recipes) -> data/models/<method>/ (model.safetensors,
+config.json with the loss curves) and data/models/summary.json.
+
+Resumable: the state of the method and epoch in progress is kept under data/cache/train/ (keyed by
+the train params), so a killed run continues at the next epoch; the cache goes once all is done.
+Under torchrun every process trains on its share of the batches (DistributedDataParallel);
+process 0 writes the files.
+"""
+
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import torch
+
+from dvrkds.correction.data import load_frames
+from dvrkds.correction.distributed import process_group, world
+from dvrkds.correction.recipes import TrainSettings, train_method
+from dvrkds.stages.context import StageContext
+
+ctx = StageContext.from_env()
+raw = ctx.param("train", {})
+SETTINGS = TrainSettings.from_params(raw)
+torch.set_num_threads(int(raw.get("threads") or max(1, ctx.jobs)))
+SHARDS = ctx.root / "data/shards"
+OUT = ctx.out("data/models")
+key = hashlib.sha1(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:12]
+RESUME = ctx.root / "data/cache/train" / key
+W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
+
+
+def log(text: str) -> None:
+    if world()[0] == 0:
+        print(text, flush=True)
+
+
+with process_group():
+    train = load_frames(SHARDS, "train", W, H)
+    val = load_frames(SHARDS, "validation", W, H)
+    log(f"train: {len(train)} training frames ({len(train.trajectories())} trajectories), {len(val)} validation frames; "
+        f"methods {', '.join(SETTINGS.methods)}; seeds {list(SETTINGS.seeds)}")
+    summary, trained = {}, {}
+    methods = [m for m in SETTINGS.methods if m != "novel_fewshot"]
+    if "novel_fewshot" in SETTINGS.methods and "finetuned" not in methods:
+        methods.append("finetuned")  # the few-shot model starts from it
+    for i, method in enumerate(methods):
+        ctx.progress(i, len(methods) + 1, method)
+        trained[method] = train_method(SETTINGS, method, train, val, OUT, RESUME, log=log)
+        summary[method] = trained[method].record
+    if "novel_fewshot" in SETTINGS.methods:
+        novel = load_frames(SHARDS, "novel", W, H)
+        names = sorted(novel.trajectories())
+        n = SETTINGS.fewshot_trajectories
+        if len(names) <= n:
+            log(f"train: novel_fewshot skipped: the novel split has {len(names)} trajectories, "
+                f"it needs more than fewshot.trajectories = {n} (the others are evaluated)")
+        else:
+            adapt = novel.subset(np.isin(novel.trajectory, names[:n]))
+            base = trained["finetuned"].model
+            summary["novel_fewshot"] = train_method(
+                SETTINGS, "novel_fewshot", adapt, adapt, OUT, RESUME, base=base, log=log,
+                extra={"adapted_on": names[:n], "evaluate_on": names[n:]}).record
+    ctx.progress(len(methods) + 1, len(methods) + 1, "done")
+    if world()[0] == 0:
+        (OUT / "summary.json").write_text(json.dumps(
+            {m: {k: r[k] for k in ("best_validation_loss", "best_epoch", "seed", "seconds", "seeds")} for m, r in summary.items()},
+            indent=2))
+        shutil.rmtree(RESUME, ignore_errors=True)

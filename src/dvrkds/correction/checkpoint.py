@@ -1,0 +1,109 @@
+"""Model files: weights as safetensors plus a JSON config, and the resumable training state.
+
+A model folder holds `model.safetensors` (the state dict) and `config.json` ({"model": ModelConfig,
+and whatever the trainer records: method, seed, best epoch, losses}). No pickle anywhere: a model
+file from someone else can be loaded safely.
+
+The training state (`resume.safetensors` + `resume.json`) is written after every epoch: model,
+best model and Adam's tensors in the safetensors file, counters and curves in the JSON, so a
+killed training continues at the next epoch with the same result it would have had.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from dvrkds.correction.model import CorrectionNet, ModelConfig
+from dvrkds.errors import InputError
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _atomic_save(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str, str] | None = None) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata=metadata)
+    os.replace(tmp, path)
+
+
+def save_model(model: CorrectionNet, folder: Path | str, record: dict[str, Any] | None = None) -> Path:
+    """Write folder/model.safetensors and folder/config.json; returns the folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    _atomic_save(dict(model.state_dict()), folder / "model.safetensors", {"format": "dvrkds-correction"})
+    _atomic_write_text(folder / "config.json", json.dumps({"model": model.cfg.to_dict(), **(record or {})}, indent=2))
+    return folder
+
+
+def read_config(folder: Path | str) -> dict[str, Any]:
+    path = Path(folder) / "config.json"
+    if not path.is_file():
+        raise InputError(f"{path}: no model config; run the train stage (dvrkds run train)")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg}); re-run the train stage") from None
+
+
+def load_model(folder: Path | str, device: str | torch.device = "cpu") -> CorrectionNet:
+    """The model of a folder written by `save_model`, in eval mode."""
+    folder = Path(folder)
+    cfg = read_config(folder)
+    try:
+        model = CorrectionNet(ModelConfig.from_dict(cfg["model"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{folder / 'config.json'}: bad 'model' entry ({exc})") from None
+    weights = folder / "model.safetensors"
+    if not weights.is_file():
+        raise InputError(f"{weights}: missing; re-run the train stage")
+    try:
+        model.load_state_dict(load_file(str(weights)))
+    except Exception as exc:  # safetensors raises its own types for a truncated or foreign file
+        raise InputError(f"{weights}: cannot be loaded into the configured model ({str(exc).splitlines()[0]})") from None
+    return model.to(device).eval()
+
+
+# ---- resumable training state --------------------------------------------------------------------
+
+def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.Tensor],
+                optimizer: torch.optim.Optimizer, progress: dict[str, Any]) -> None:
+    """path.safetensors + path.json: everything `fit` needs to continue after the epoch just done."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    tensors.update({f"best.{k}": v for k, v in best_state.items()})
+    opt = optimizer.state_dict()
+    for idx, state in opt["state"].items():
+        for name, value in state.items():
+            tensors[f"opt.{idx}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    _atomic_save(tensors, path.with_suffix(".safetensors"))
+    _atomic_write_text(path.with_suffix(".json"), json.dumps({"progress": progress, "param_groups": opt["param_groups"]}))
+
+
+def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> tuple[dict, dict[str, Any]] | None:
+    """Restore model and optimizer from `save_resume`'s files; (best_state, progress), or None when
+    there is no (complete) state to resume from."""
+    path = Path(path)
+    st, js = path.with_suffix(".safetensors"), path.with_suffix(".json")
+    if not (st.is_file() and js.is_file()):
+        return None
+    meta = json.loads(js.read_text(encoding="utf-8"))
+    tensors = load_file(str(st))
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for k, v in tensors.items():
+        if k.startswith("opt."):
+            _, idx, name = k.split(".", 2)
+            state.setdefault(int(idx), {})[name] = v
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    return best, meta["progress"]

@@ -1,0 +1,265 @@
+"""The training recipes of the train stage (paper II.F and III): which data, which variant, how long.
+
+Methods (the names of the evaluation rows and of the model folders):
+
+- `scratch_mono`, `scratch`: trained on the train shards only, from a random initialisation
+  (mono: the left camera only).
+- `finetuned`: pretrained on the simulator's in-memory sampler (k frozen for the first epochs),
+  then fine-tuned on the train shards.
+- `ablation_no_masks`, `ablation_no_keypoints`, `ablation_no_edges`: `scratch` without that input
+  (and without its loss term).
+- `novel_fewshot`: `finetuned`, fine-tuned again on the first `fewshot.trajectories` trajectories of
+  the novel split (self-supervised: the loss uses only their image features, no labels); it is
+  evaluated on the other novel trajectories.
+
+Every method is trained once per seed; the model with the lowest validation loss is kept. No
+ground truth is used anywhere in training.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import torch
+
+from dvrkds.correction.checkpoint import save_model
+from dvrkds.correction.data import FrameSet
+from dvrkds.correction.distributed import world
+from dvrkds.correction.losses import LossWeights
+from dvrkds.correction.model import CorrectionNet, ModelConfig
+from dvrkds.correction.training import FitConfig, FrameBatch, fit
+from dvrkds.errors import InputError
+
+METHODS = ("scratch_mono", "scratch", "finetuned", "ablation_no_masks", "ablation_no_keypoints", "ablation_no_edges",
+           "novel_fewshot")
+VARIANTS: dict[str, dict[str, Any]] = {
+    "scratch_mono": {"stereo": False},
+    "scratch": {},
+    "finetuned": {},
+    "ablation_no_masks": {"use_masks": False},
+    "ablation_no_keypoints": {"use_keypoints": False},
+    "ablation_no_edges": {"use_edges": False},
+    "novel_fewshot": {},
+}
+
+
+@dataclass
+class Phase:
+    epochs: int
+    patience: int = 2
+    freeze_k_epochs: int = 0
+    lr: float | None = None  # None: the common lr
+
+
+@dataclass
+class TrainSettings:
+    """params.yaml `train` (every field; see params.yaml for the meaning of each)."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossWeights = field(default_factory=lambda: LossWeights(mask=1.0, keypoints=0.05, shaft=0.5))
+    sigma: float = 1.0
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    seeds: tuple[int, ...] = (0,)
+    methods: tuple[str, ...] = METHODS
+    pretrain: Phase = field(default_factory=lambda: Phase(epochs=4, patience=2, freeze_k_epochs=1))
+    pretrain_samples: int = 2048
+    pretrain_val_samples: int = 256
+    pretrain_scenes: int = 16
+    finetune: Phase = field(default_factory=lambda: Phase(epochs=4, patience=2))
+    fewshot: Phase = field(default_factory=lambda: Phase(epochs=3, patience=2))
+    fewshot_trajectories: int = 1
+
+    @classmethod
+    def from_params(cls, p: dict[str, Any], where: str = "params.yaml train") -> "TrainSettings":
+        p = dict(p or {})
+        d = cls()
+        try:
+            model = ModelConfig.from_dict({**d.model.to_dict(), **(p.pop("model", None) or {})})
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{where}.model: {exc}") from None
+        loss = p.pop("loss", None) or {}
+        unknown = set(loss) - {f.name for f in dataclasses.fields(LossWeights)}
+        if unknown:
+            raise InputError(f"{where}.loss: unknown key(s) {', '.join(sorted(unknown))} (mask, keypoints, shaft, gamma)")
+        weights = dataclasses.replace(d.loss, **{k: float(v) for k, v in loss.items()})
+
+        def phase(name: str, default: Phase, extra: tuple[str, ...] = ()) -> tuple[Phase, dict]:
+            q = dict(p.pop(name, None) or {})
+            rest = {k: q.pop(k) for k in extra if k in q}
+            try:
+                return dataclasses.replace(default, **q), rest
+            except TypeError as exc:
+                raise InputError(f"{where}.{name}: {exc}") from None
+
+        pre, pre_extra = phase("pretrain", d.pretrain, ("samples", "val_samples", "scenes"))
+        fine, _ = phase("finetune", d.finetune)
+        few, few_extra = phase("fewshot", d.fewshot, ("trajectories",))
+        methods = p.pop("methods", d.methods)
+        if not isinstance(methods, (list, tuple)):
+            raise InputError(f"{where}.methods: expected a list of method names, got {methods!r}")
+        methods = tuple(methods)
+        bad = [m for m in methods if m not in METHODS]
+        if bad:
+            raise InputError(f"{where}.methods: unknown {', '.join(bad)} (known: {', '.join(METHODS)})")
+        seeds = p.pop("seeds", list(d.seeds))
+        seeds = tuple(int(s) for s in (seeds if isinstance(seeds, (list, tuple)) else range(int(seeds))))
+        simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay") if k in p}
+        p.pop("threads", None)
+        if p:
+            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(p))}")
+        try:
+            typed = {k: type(getattr(d, k))(v) for k, v in simple.items()}
+        except (TypeError, ValueError):
+            bad_key = next(k for k, v in simple.items() if not _converts(type(getattr(d, k)), v))
+            raise InputError(f"{where}.{bad_key}: {simple[bad_key]!r} is not a {type(getattr(d, bad_key)).__name__}") from None
+        out = dataclasses.replace(d, model=model, loss=weights, seeds=seeds, methods=methods, pretrain=pre, finetune=fine,
+                                  fewshot=few, **typed)
+        out.pretrain_samples = int(pre_extra.get("samples", d.pretrain_samples))
+        out.pretrain_val_samples = int(pre_extra.get("val_samples", d.pretrain_val_samples))
+        out.pretrain_scenes = int(pre_extra.get("scenes", d.pretrain_scenes))
+        out.fewshot_trajectories = int(few_extra.get("trajectories", d.fewshot_trajectories))
+        return out
+
+    def fit_config(self, phase: Phase, seed: int) -> FitConfig:
+        return FitConfig(epochs=phase.epochs, lr=self.lr if phase.lr is None else phase.lr, weight_decay=self.weight_decay,
+                         patience=phase.patience, freeze_k_epochs=phase.freeze_k_epochs, sigma=self.sigma,
+                         weights=self.loss, seed=seed)
+
+
+def _converts(kind: type, value: Any) -> bool:
+    try:
+        kind(value)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+# ---- data sources --------------------------------------------------------------------------------
+
+def synthetic_pool(n: int, width: int, height: int, seed: int, batch_size: int, scenes: int = 0) -> list[FrameBatch]:
+    """n in-view synthetic frames from the simulator (`dvrkds.sim.SyntheticSampler`), as
+    FrameBatches of batch_size; drawn once, reused every epoch (reshuffled). scenes = 0: the
+    nominal 'seen' rig; scenes = S > 0: S randomly placed setups (`dvrkds.sim.rig.random_scene`),
+    n / S frames each (domain randomisation)."""
+    from dvrkds.sim.rig import make_rig, random_scene
+    from dvrkds.sim.sampler import SyntheticSampler
+
+    rng = np.random.default_rng(seed)
+    if scenes <= 0:
+        samplers = [SyntheticSampler(make_rig("seen", seed).scene(), width, height, seed=seed)]
+    else:
+        samplers = [SyntheticSampler(random_scene(rng), width, height, seed=seed * 100 + k) for k in range(scenes)]
+    out = []
+    for i, start in enumerate(range(0, n, batch_size)):
+        sampler = samplers[i % len(samplers)]
+        b = sampler.sample(min(batch_size, n - start))
+        out.append(FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, sampler.camera, theta_true=b.theta_true,
+                              feature_camera=sampler.feature_camera))
+    return out
+
+
+def reshuffled(pool: list[FrameBatch], seed: int) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the pool's frames in a new random order (seeded by seed and epoch), same batch sizes."""
+    def epoch_batches(epoch: int) -> Iterator[FrameBatch]:
+        rng = np.random.default_rng([seed, epoch])
+        sizes = [len(b.theta_obs) for b in pool]
+        cat = {f.name: getattr(pool[0], f.name) for f in dataclasses.fields(FrameBatch)}
+        tensors = {k: torch.cat([getattr(b, k) for b in pool]) for k, v in cat.items() if torch.is_tensor(v)}
+        order = torch.as_tensor(rng.permutation(sum(sizes)))
+        start = 0
+        for size in sizes:
+            idx = order[start:start + size]
+            start += size
+            yield dataclasses.replace(pool[0], **{k: v[idx] for k, v in tensors.items()})
+    return epoch_batches
+
+
+def shard_batches(frames: FrameSet, cfg: ModelConfig, batch_size: int, seed: int) -> Callable[[int], Iterator[FrameBatch]]:
+    return lambda epoch: frames.batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
+
+
+def this_rank(batches: Iterator[FrameBatch]) -> Iterator[FrameBatch]:
+    """This torchrun process's share of the batches (round robin; all of them in one process)."""
+    rank, _, size = world()
+    for i, b in enumerate(batches):
+        if i % size == rank:
+            yield b
+
+
+# ---- training ------------------------------------------------------------------------------------
+
+@dataclass
+class Trained:
+    model: CorrectionNet
+    record: dict[str, Any]
+
+
+def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, val: FrameSet, resume_dir: Path | None,
+              base: CorrectionNet | None, log: Callable[[str], None]) -> tuple[CorrectionNet, dict[str, Any]]:
+    torch.manual_seed(seed)
+    cfg = dataclasses.replace(settings.model, **VARIANTS[method])
+    model = copy.deepcopy(base) if base is not None else CorrectionNet(cfg)
+    curves: dict[str, dict[str, list[float]]] = {}
+    W, H = cfg.image_width, cfg.image_height
+
+    def stem(phase: str) -> Path | None:
+        if resume_dir is None:
+            return None
+        rank = "" if world()[2] == 1 else f"-rank{world()[0]}"
+        return resume_dir / f"{method}-seed{seed}-{phase}{rank}"
+
+    def on_epoch(phase: str):
+        return lambda e, tr, va: log(f"{method} seed {seed} {phase} epoch {e + 1}: train loss {tr:.4f}, validation loss {va:.4f}")
+
+    forward = None
+    if world()[2] > 1:  # torchrun: DDP averages the gradients of the processes' shares
+        from torch.nn.parallel import DistributedDataParallel
+
+        forward = DistributedDataParallel(model)
+
+    def shared(make: Callable[..., Iterator[FrameBatch]]) -> Callable[..., Iterator[FrameBatch]]:
+        return lambda *a: this_rank(make(*a))
+
+    if method == "finetuned":
+        pool = synthetic_pool(settings.pretrain_samples, W, H, 1000 + seed, settings.batch_size, settings.pretrain_scenes)
+        val_pool = synthetic_pool(settings.pretrain_val_samples, W, H, 2000 + seed, settings.batch_size, settings.pretrain_scenes)
+        r = fit(model, shared(reshuffled(pool, seed)), shared(lambda: iter(val_pool)), settings.fit_config(settings.pretrain, seed),
+                on_epoch=on_epoch("pretrain"), resume=stem("pretrain"), forward=forward)
+        curves["pretrain"] = {"train": r.train_loss, "validation": r.val_loss}
+    phase = settings.fewshot if method == "novel_fewshot" else settings.finetune
+    name = "fewshot" if method == "novel_fewshot" else "finetune"
+    r = fit(model, shared(shard_batches(train, cfg, settings.batch_size, seed)),
+            shared(lambda: val.batches(2 * settings.batch_size, W, H)), settings.fit_config(phase, seed),
+            on_epoch=on_epoch(name), resume=stem(name), forward=forward)
+    curves[name] = {"train": r.train_loss, "validation": r.val_loss}
+    return model, {"seed": seed, "best_epoch": r.best_epoch, "best_validation_loss": r.best_val, "curves": curves,
+                   "seconds": r.seconds}
+
+
+def train_method(settings: TrainSettings, method: str, train: FrameSet, val: FrameSet, out_dir: Path,
+                 resume_dir: Path | None = None, base: CorrectionNet | None = None,
+                 log: Callable[[str], None] = print, extra: dict[str, Any] | None = None) -> Trained:
+    """Train `method` once per seed, keep the lowest validation loss, write out_dir/<method>/."""
+    if len(train) == 0 or len(val) == 0:
+        raise InputError(f"train: method {method} has no {'training' if len(train) == 0 else 'validation'} frames in the shards")
+    best: tuple[CorrectionNet, dict] | None = None
+    runs = []
+    for seed in settings.seeds:
+        model, rec = _seed_run(settings, method, seed, train, val, resume_dir, base, log)
+        runs.append({k: rec[k] for k in ("seed", "best_epoch", "best_validation_loss", "seconds")})
+        if best is None or rec["best_validation_loss"] < best[1]["best_validation_loss"] or math.isnan(best[1]["best_validation_loss"]):
+            best = (model, rec)
+    model, rec = best
+    record = {"method": method, **rec, "seeds": runs, "train_frames": len(train), "validation_frames": len(val),
+              "loss": dataclasses.asdict(settings.loss), "sigma": settings.sigma, **(extra or {})}
+    if world()[0] == 0:
+        save_model(model, out_dir / method, record)
+    return Trained(model, record)

@@ -1,0 +1,154 @@
+"""The evaluate stage's work: per-frame predictions of every method on a split, the gradient-descent
+baseline, per-trajectory metrics and their summaries (paper II.G).
+
+Predictions are written per method as Parquet (`write_predictions`): trajectory, stamp_ns,
+frame_index, T_cam_eef_hat (16 row-major float64), jaw_hat, iterations (1 for a network, the
+Adam iterations for gradient descent, 0 for the uncorrected observation), so that anyone can
+recompute the metrics against the shards' T_cam_eef_gt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from dvrkds.correction.data import FrameSet
+from dvrkds.correction.gradient_descent import refine_pose
+from dvrkds.correction.losses import LossWeights
+from dvrkds.correction.model import CorrectionNet
+from dvrkds.correction.training import predict
+from dvrkds.evaluation.metrics import summarize, trajectory_metrics, with_reduction
+from dvrkds.kinematics.parametrization import theta_to_eef
+from dvrkds.render.tool_render import ToolRender
+
+
+@dataclass
+class Prediction:
+    """One method's estimates for the frames of a FrameSet, in its order."""
+
+    T: np.ndarray  # (N, 4, 4) T_cam_eef_hat (m)
+    jaw: np.ndarray  # (N,) rad
+    iterations: np.ndarray  # (N,) int
+
+
+def uncorrected(frames: FrameSet) -> Prediction:
+    return Prediction(np.asarray(frames.T_obs, dtype=np.float64), frames.theta_obs[:, 9].astype(np.float64),
+                      np.zeros(len(frames), np.int64))
+
+
+def from_theta(theta: np.ndarray, iterations: np.ndarray) -> Prediction:
+    th = torch.as_tensor(np.asarray(theta, dtype=np.float64))
+    return Prediction(theta_to_eef(th).numpy(), th[:, 9].numpy(), np.asarray(iterations, np.int64))
+
+
+def network(model: CorrectionNet, frames: FrameSet, batch_size: int = 64, sigma: float = 1.0,
+            progress: Callable[[int, int], None] | None = None) -> Prediction:
+    """theta_hat of every frame (batched; each batch renders its own theta_obs inputs)."""
+    cfg = model.cfg
+    model.eval()
+    out = np.empty((len(frames), 10))
+    done = 0
+    with torch.no_grad():
+        for name in sorted(set(frames.calib_set.tolist())):
+            idx = np.flatnonzero(frames.calib_set == name)
+            for start in range(0, len(idx), batch_size):
+                rows = idx[start:start + batch_size]
+                out[rows] = predict(model, frames.batch(rows, cfg.image_width, cfg.image_height), sigma).double().numpy()
+                done += len(rows)
+                if progress:
+                    progress(done, len(frames))
+    return from_theta(out, np.ones(len(frames), np.int64))
+
+
+def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, weights: LossWeights, stop_loss: float,
+                     max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
+                     progress: Callable[[int, int], None] | None = None) -> Prediction:
+    """The per-frame baseline (paper II.G): Adam on the training loss over theta, each frame
+    warm-started from the previous frame's estimate theta_hat (the first frame of a trajectory
+    from theta_obs), stopping at `stop_loss` (the network's mean validation loss) or
+    `max_iterations`. The trajectories advance in lockstep, one frame each per step, as one batch
+    (each frame still stops on its own)."""
+    sides = ("left", "right") if stereo else ("left",)
+    C = len(sides)
+    theta = np.empty((len(frames), 10))
+    iters = np.zeros(len(frames), np.int64)
+    done = 0
+    for name in sorted(set(frames.calib_set.tolist())):
+        rows_of = [np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name)) for t in frames.trajectories()]
+        rows_of = [r[np.argsort(frames.frame_index[r], kind="stable")] for r in rows_of if len(r)]
+        previous = [None] * len(rows_of)  # previous frame's estimate per trajectory
+        for step in range(max((len(r) for r in rows_of), default=0)):
+            live = [j for j, r in enumerate(rows_of) if step < len(r)]
+            rows = np.array([rows_of[j][step] for j in live])
+            b = frames.batch(rows, width, height)
+            start = b.theta_obs.double().clone()
+            for k, j in enumerate(live):
+                if previous[j] is not None:
+                    start[k] = previous[j]
+            ref = ToolRender(b.masks[:, :C], b.keypoints[:, :C], b.lines[:, :C])
+            r = refine_pose(start, ref, b.camera, sides, weights, iterations=max_iterations, lr=lr, sigma=sigma,
+                            stop_loss=stop_loss, cosine=False, keypoint_weights=b.keypoint_weights[:, :C],
+                            lines_valid=b.lines_valid[:, :C], feature_camera=b.feature_camera)
+            est = r.theta.detach().double()
+            theta[rows] = est.numpy()
+            iters[rows] = r.iterations.numpy()
+            for k, j in enumerate(live):
+                previous[j] = est[k]
+            done += len(rows)
+            if progress:
+                progress(done, len(frames))
+    return from_theta(theta, iters)
+
+
+PREDICTION_SCHEMA = pa.schema([
+    ("trajectory", pa.string()), ("stamp_ns", pa.int64()), ("frame_index", pa.int64()),
+    ("T_cam_eef_hat", pa.list_(pa.float64(), 16)), ("jaw_hat", pa.float64()), ("iterations", pa.int32()),
+])
+
+
+def write_predictions(path: Path, frames: FrameSet, pred: Prediction) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    flat = pa.array(np.ascontiguousarray(pred.T, dtype=np.float64).reshape(-1), pa.float64())
+    table = pa.table({
+        "trajectory": pa.array(frames.trajectory.tolist(), pa.string()),
+        "stamp_ns": pa.array(np.asarray(frames.stamp_ns, np.int64)),
+        "frame_index": pa.array(np.asarray(frames.frame_index, np.int64)),
+        "T_cam_eef_hat": pa.FixedSizeListArray.from_arrays(flat, 16),
+        "jaw_hat": pa.array(np.asarray(pred.jaw, np.float64)),
+        "iterations": pa.array(np.asarray(pred.iterations, np.int32)),
+    }, schema=PREDICTION_SCHEMA)
+    pq.write_table(table, path, compression="zstd")
+
+
+def read_predictions(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(trajectory (N,), T_cam_eef_hat (N, 4, 4)) of a predictions file."""
+    t = pq.read_table(path, columns=["trajectory", "T_cam_eef_hat"])
+    T = t.column("T_cam_eef_hat").combine_chunks().flatten().to_numpy().reshape(-1, 4, 4)
+    return np.asarray(t.column("trajectory").to_pylist()), T
+
+
+def per_trajectory(frames: FrameSet, preds: dict[str, Prediction], trajectories: list[str] | None = None
+                   ) -> dict[str, list[dict[str, float]]]:
+    """{method: [metrics of each trajectory, with reductions against 'uncorrected']} over the
+    frames whose ground truth is valid."""
+    names = trajectories if trajectories is not None else frames.trajectories()
+    out: dict[str, list[dict[str, float]]] = {m: [] for m in preds}
+    for t in names:
+        keep = (frames.trajectory == t) & frames.gt_valid
+        if keep.sum() < 2:
+            continue
+        T_true = np.asarray(frames.T_gt[keep], dtype=np.float64)
+        base = trajectory_metrics(preds["uncorrected"].T[keep], T_true)
+        for m, p in preds.items():
+            out[m].append(dict(with_reduction(trajectory_metrics(p.T[keep], T_true), base), trajectory=t))
+    return out
+
+
+def summaries(per_traj: dict[str, list[dict[str, float]]]) -> dict[str, dict[str, tuple[float, float]]]:
+    return {m: summarize([{k: v for k, v in r.items() if k != "trajectory"} for r in rows]) for m, rows in per_traj.items() if rows}

@@ -1,0 +1,529 @@
+"""The train and evaluate stages' building blocks: model files (safetensors + JSON), resumable
+training, the train settings of params.yaml, NaN-robust losses, prediction files and
+per-trajectory metrics, and the gradient-descent baseline."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from dvrkds.camera.model import StereoCamera
+from dvrkds.correction.checkpoint import load_model, save_model
+from dvrkds.correction.data import FrameSet
+from dvrkds.correction.losses import LossWeights, keypoint_loss, shaft_loss
+from dvrkds.correction.model import CorrectionNet, ModelConfig
+from dvrkds.correction.recipes import METHODS, Phase, TrainSettings
+from dvrkds.correction.training import FitConfig, FrameBatch, fit
+from dvrkds.errors import InputError
+from dvrkds.evaluation.report import (Prediction, gradient_descent, per_trajectory, read_predictions, uncorrected,
+                                      write_predictions)
+from dvrkds.kinematics.parametrization import theta_to_eef, theta_to_frames
+from dvrkds.render.tool_render import hard_masks, render_frames
+from dvrkds.sim.rig import make_rig
+from dvrkds.sim.sampler import SyntheticSampler
+
+WEIGHTS = LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
+TINY = dict(depth=1, dim=32, mlp_hidden=32, fusion_hidden=32, dropout=0.0)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: one intra-op thread. On a 2-core machine with another busy process, two OpenMP
+    threads make these renders ~100x slower (spin-waiting), which would blow the time budget."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_rig("seen", 0).scene()
+
+
+def _net_inputs(cfg: ModelConfig, B: int = 3):
+    g = torch.Generator().manual_seed(7)
+    H, W = cfg.image_height, cfg.image_width
+    return (torch.rand(B, 2, H, W, generator=g), torch.rand(B, 2, H, W, generator=g),
+            torch.rand(B, 2, 6, 2, generator=g) * W, torch.rand(B, 2, 6, 2, generator=g) * W,
+            torch.rand(B, 2, 2, 2, generator=g), torch.rand(B, 2, 2, 2, generator=g), torch.randn(B, 10, generator=g) * 0.1)
+
+
+# ---- 1. model files --------------------------------------------------------------------------------
+
+def _nontrivial_model(seed: int = 0) -> CorrectionNet:
+    """A non-default config whose output depends on every part (the zero-initialised head made
+    non-zero, log_k moved away from its initial value, so nothing can come from the config alone)."""
+    torch.manual_seed(seed)
+    model = CorrectionNet(ModelConfig(image_width=48, image_height=36, **TINY))
+    with torch.no_grad():
+        torch.nn.init.normal_(model.fusion[-1].weight, std=0.5)
+        model.fusion[-1].bias.uniform_(-0.3, 0.3)
+        model.log_k.add_(torch.linspace(-0.2, 0.2, 10))
+    return model.eval()
+
+
+def test_save_and_load_model_round_trip_without_pickle(tmp_path):
+    model = _nontrivial_model()
+    folder = save_model(model, tmp_path / "scratch", {"method": "scratch", "seed": 3, "best_epoch": 1})
+    assert folder == tmp_path / "scratch"
+    assert (folder / "model.safetensors").is_file() and (folder / "config.json").is_file()
+    assert not list(folder.glob("*.tmp"))  # the atomic writes leave no temporaries
+
+    config = json.loads((folder / "config.json").read_text())
+    assert config["method"] == "scratch" and config["seed"] == 3 and config["best_epoch"] == 1
+    assert config["model"]["image_width"] == 48 and config["model"]["dim"] == 32 and config["model"]["depth"] == 1
+
+    # A plain safetensors file: 8-byte little-endian header length, then a JSON header (no pickle).
+    raw = (folder / "model.safetensors").read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8:8 + n])
+    assert set(header) - {"__metadata__"} == set(model.state_dict())
+    tensors = load_file(str(folder / "model.safetensors"))
+    state = model.state_dict()
+    assert set(tensors) == set(state)
+    for k, v in state.items():
+        assert torch.equal(tensors[k], v), k
+
+    # A differently seeded model: everything that matches below came from the files.
+    other = _nontrivial_model(seed=1)
+    assert not torch.equal(other.vit.embed.weight, model.vit.embed.weight)
+    loaded = load_model(folder)
+    assert not loaded.training
+    assert loaded.cfg == model.cfg
+    for k, v in state.items():
+        assert torch.equal(loaded.state_dict()[k], v), k
+    x = _net_inputs(model.cfg)
+    with torch.no_grad():
+        expected, got, different = model(*x), loaded(*x), other(*x)
+    assert not torch.allclose(expected, x[-1])  # the head is not the identity: outputs carry the weights
+    assert not torch.allclose(expected, different)
+    assert torch.equal(got, expected)
+
+
+def test_truncated_weights_raise_input_error_naming_the_file(tmp_path):
+    folder = save_model(_nontrivial_model(), tmp_path / "m")
+    weights = folder / "model.safetensors"
+    raw = weights.read_bytes()
+    for cut in (len(raw) // 2, 8 + struct.unpack("<Q", raw[:8])[0], 5):  # half, header only, not even a header
+        weights.write_bytes(raw[:cut])
+        with pytest.raises(InputError) as err:
+            load_model(folder)
+        assert str(weights) in str(err.value)
+    weights.unlink()
+    with pytest.raises(InputError, match="model.safetensors"):
+        load_model(folder)
+
+
+def test_weights_of_another_config_raise_input_error(tmp_path):
+    folder = save_model(_nontrivial_model(), tmp_path / "m")
+    config = json.loads((folder / "config.json").read_text())
+    config["model"]["dim"] = 64  # the weights are for dim 32
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(InputError) as err:
+        load_model(folder)
+    assert str(folder / "model.safetensors") in str(err.value)
+
+
+def test_bad_config_json_raises_input_error_naming_the_file(tmp_path):
+    folder = save_model(_nontrivial_model(), tmp_path / "m")
+    path = folder / "config.json"
+    config = json.loads(path.read_text())
+    config["model"]["bogus_width"] = 3
+    path.write_text(json.dumps(config))
+    with pytest.raises(InputError) as err:
+        load_model(folder)
+    assert str(path) in str(err.value) and "bogus_width" in str(err.value)
+
+    path.write_text(json.dumps({"method": "scratch"}))  # no model entry at all
+    with pytest.raises(InputError, match="config.json"):
+        load_model(folder)
+    path.write_text("{not json")
+    with pytest.raises(InputError, match="config.json"):
+        load_model(folder)
+    path.unlink()
+    with pytest.raises(InputError, match="config.json"):
+        load_model(folder)
+
+
+# ---- 2. resumable training -------------------------------------------------------------------------
+
+def _frame_batches(scene, seed: int, n: int, size: int = 4) -> list[FrameBatch]:
+    s = SyntheticSampler(scene, 96, 72, seed=seed)
+    out = []
+    for _ in range(n):
+        b = s.sample(size)
+        out.append(FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera, theta_true=b.theta_true,
+                              feature_camera=s.feature_camera))
+    return out
+
+
+def test_interrupted_and_resumed_training_equals_the_uninterrupted_run(scene, tmp_path):
+    train, val = _frame_batches(scene, 11, 2), _frame_batches(scene, 12, 1)
+    calls: list[int] = []
+
+    def train_batches(epoch):  # an epoch-dependent order: a resumed run must ask for the right epochs
+        calls.append(epoch)
+        return iter(train if epoch % 2 == 0 else train[::-1])
+
+    def cfg(epochs):
+        return FitConfig(epochs=epochs, patience=10, lr=1e-3, weights=WEIGHTS)
+
+    def new_model(seed=0):
+        torch.manual_seed(seed)
+        return CorrectionNet(ModelConfig(**TINY))
+
+    init = {k: v.clone() for k, v in new_model().state_dict().items()}
+
+    # Uninterrupted: 3 epochs in one go (it writes its own state too, for the comparison below).
+    full = new_model()
+    r_full = fit(full, train_batches, lambda: iter(val), cfg(3), resume=tmp_path / "full")
+    assert calls == [0, 1, 2]
+    assert len(r_full.train_loss) == len(r_full.val_loss) == 3
+    assert not torch.allclose(full.fusion[-1].weight, init["fusion.8.weight"])  # it did train
+
+    # Interrupted after 2 epochs...
+    calls.clear()
+    stem = tmp_path / "resume" / "scratch-seed0-finetune"
+    first = new_model()
+    r_first = fit(first, train_batches, lambda: iter(val), cfg(2), resume=stem)
+    assert calls == [0, 1]
+    assert stem.with_suffix(".safetensors").is_file() and stem.with_suffix(".json").is_file()
+    assert np.allclose(r_first.train_loss, r_full.train_loss[:2], rtol=1e-5, atol=1e-7)
+    assert np.allclose(r_first.val_loss, r_full.val_loss[:2], rtol=1e-5, atol=1e-7)
+
+    # ... and continued in a new model (initialised differently: everything must come from the state).
+    calls.clear()
+    second = new_model(seed=123)
+    assert not torch.allclose(second.mlp[0].weight, init["mlp.0.weight"])
+    r_second = fit(second, train_batches, lambda: iter(val), cfg(3), resume=stem)
+    assert calls == [2]  # only the missing epoch was trained
+    assert np.allclose(r_second.train_loss, r_full.train_loss, rtol=1e-5, atol=1e-7)
+    assert np.allclose(r_second.val_loss, r_full.val_loss, rtol=1e-5, atol=1e-7)
+    assert r_second.best_epoch == r_full.best_epoch
+    assert math.isclose(r_second.best_val, r_full.best_val, rel_tol=1e-5)
+    full_state, second_state = full.state_dict(), second.state_dict()
+    for k, v in full_state.items():
+        assert torch.allclose(second_state[k], v, rtol=1e-5, atol=1e-6), k
+    # The last epoch's model and Adam's moments agree too (not only the best model).
+    a, b = load_file(str(tmp_path / "full.safetensors")), load_file(str(stem.with_suffix(".safetensors")))
+    assert set(a) == set(b) and any(k.startswith("opt.") for k in a)
+    for k in a:
+        assert torch.allclose(b[k].double(), a[k].double(), rtol=1e-5, atol=1e-6), k
+    # The 2-epoch model differs from the 3-epoch one (so the comparison above can fail).
+    assert not torch.allclose(first.fusion[-1].weight, full.fusion[-1].weight, rtol=1e-5, atol=1e-6)
+
+    # A finished run is not trained again.
+    calls.clear()
+    third = new_model(seed=5)
+    r_third = fit(third, train_batches, lambda: iter(val), cfg(3), resume=stem)
+    assert calls == []
+    assert np.allclose(r_third.val_loss, r_full.val_loss, rtol=1e-5, atol=1e-7)
+    for k, v in full_state.items():
+        assert torch.allclose(third.state_dict()[k], v, rtol=1e-5, atol=1e-6), k
+
+
+# ---- 3. train settings -----------------------------------------------------------------------------
+
+def test_train_settings_defaults():
+    d = TrainSettings.from_params({})
+    assert d == TrainSettings()
+    assert TrainSettings.from_params(None) == TrainSettings()
+    assert d.model == ModelConfig() and d.loss == LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
+    assert d.methods == METHODS and d.seeds == (0,)
+    assert d.pretrain == Phase(epochs=4, patience=2, freeze_k_epochs=1) and d.finetune == Phase(epochs=4, patience=2)
+    assert d.pretrain_samples == 2048 and d.pretrain_val_samples == 256 and d.fewshot_trajectories == 1
+
+
+def test_train_settings_overrides_take_effect():
+    s = TrainSettings.from_params({
+        "model": {"dim": 32}, "finetune": {"epochs": 2}, "pretrain": {"samples": 64, "freeze_k_epochs": 1},
+        "fewshot": {"trajectories": 2, "lr": 5e-5}, "seeds": [1, 2], "loss": {"mask": 2}, "lr": "0.001",
+        "batch_size": 8, "methods": ["scratch", "finetuned"], "threads": 2,
+    })
+    d = TrainSettings()
+    assert s.model == ModelConfig(dim=32)  # the other model fields keep their defaults
+    assert s.finetune == Phase(epochs=2, patience=d.finetune.patience)
+    assert s.pretrain == Phase(epochs=d.pretrain.epochs, patience=d.pretrain.patience, freeze_k_epochs=1)
+    assert s.pretrain_samples == 64 and s.pretrain_val_samples == d.pretrain_val_samples
+    assert s.fewshot_trajectories == 2 and s.fewshot.lr == 5e-5 and s.fewshot.epochs == d.fewshot.epochs
+    assert s.seeds == (1, 2)
+    assert s.loss == LossWeights(mask=2.0, keypoints=0.05, shaft=0.5)
+    assert s.lr == 1e-3 and isinstance(s.lr, float) and s.batch_size == 8
+    assert s.methods == ("scratch", "finetuned")
+    assert TrainSettings.from_params({"seeds": 3}).seeds == (0, 1, 2)
+    fc = s.fit_config(s.finetune, seed=2)
+    assert (fc.epochs, fc.lr, fc.patience, fc.seed, fc.weights) == (2, 1e-3, d.finetune.patience, 2, s.loss)
+    assert s.fit_config(s.fewshot, seed=0).lr == 5e-5  # a phase's own lr wins
+
+
+@pytest.mark.parametrize("params, names", [
+    ({"bogus": 1}, ["bogus"]),
+    ({"loss": {"masks": 1.0}}, ["loss", "masks"]),
+    ({"finetune": {"epoch": 2}}, ["finetune", "epoch"]),
+    ({"finetune": {"samples": 64}}, ["finetune", "samples"]),  # samples belongs to pretrain only
+    ({"pretrain": {"sample": 64}}, ["pretrain", "sample"]),
+    ({"methods": ["scratch", "scratch_stereo"]}, ["methods", "scratch_stereo"]),
+    ({"model": {"dimm": 3}}, ["model", "dimm"]),
+])
+def test_train_settings_unknown_keys_raise_input_error(params, names):
+    with pytest.raises(InputError) as err:
+        TrainSettings.from_params(params)
+    for name in names:
+        assert name in str(err.value)
+
+
+# ---- 4. NaN-robust losses --------------------------------------------------------------------------
+
+def test_keypoint_loss_ignores_missing_detections_with_finite_gradients():
+    nan = math.nan
+    kp = torch.zeros(2, 2, 3, 2, dtype=torch.float64, requires_grad=True)
+    # distances by hand: 5, 10, 1 | 1, 2, missing  (sample 0);  3, 4, 5 | 6, 8, 10 (sample 1, complete)
+    ref = torch.tensor([[[[3, 4], [6, 8], [0, 1]], [[1, 0], [0, 2], [nan, 7]]],
+                        [[[3, 0], [0, 4], [3, 4]], [[6, 0], [0, 8], [6, 8]]]], dtype=torch.float64)
+    loss = keypoint_loss(kp, ref)
+    assert torch.isfinite(loss).all()
+    assert torch.allclose(loss, torch.tensor([(5 + 10 + 1 + 1 + 2) / 5, (3 + 4 + 5 + 6 + 8 + 10) / 6], dtype=torch.float64))
+    loss.sum().backward()
+    g = kp.grad
+    assert torch.isfinite(g).all()
+    assert torch.equal(g[0, 1, 2], torch.zeros(2, dtype=torch.float64))  # the missing keypoint gets no gradient
+    # d/dkp of |kp - ref| / n = (kp - ref) / |kp - ref| / n
+    assert torch.allclose(g[0, 0, 0], torch.tensor([-0.6, -0.8], dtype=torch.float64) / 5)
+    assert torch.allclose(g[1, 1, 2], torch.tensor([-0.6, -0.8], dtype=torch.float64) / 6)
+
+    # Equal to the loss with that keypoint removed (the five present keypoints as one camera).
+    present = ref[0].reshape(-1, 2)[:5].reshape(1, 1, 5, 2)
+    assert torch.allclose(loss[0], keypoint_loss(torch.zeros(1, 1, 5, 2, dtype=torch.float64), present)[0])
+
+    # With confidence weights: a weighted mean over the present keypoints, by hand.
+    w = torch.tensor([[[1.0, 0.5, 0.0], [1.0, 1.0, 1.0]], [[1.0] * 3, [1.0] * 3]], dtype=torch.float64)
+    lw = keypoint_loss(kp.detach(), ref, w)
+    assert torch.isfinite(lw).all()
+    assert math.isclose(float(lw[0]), (5 + 0.5 * 10 + 1 + 2) / (1 + 0.5 + 1 + 1))
+
+    # A frame with no detection at all: finite (zero), finite gradients.
+    kp2 = torch.ones(1, 2, 6, 2, dtype=torch.float64, requires_grad=True)
+    l2 = keypoint_loss(kp2, torch.full((1, 2, 6, 2), nan, dtype=torch.float64))
+    l2.sum().backward()
+    assert torch.isfinite(l2).all() and float(l2.detach()) == 0.0 and torch.isfinite(kp2.grad).all()
+
+
+def test_shaft_loss_ignores_a_camera_without_edges_with_finite_gradients():
+    nan = math.nan
+    lines = torch.tensor([[[[0.50, 100.0], [0.60, 120.0]], [[1.0, 50.0], [1.2, 60.0]]]], dtype=torch.float64, requires_grad=True)
+    ref = torch.tensor([[[[0.62, 110.0], [0.47, 90.0]], [[1.1, nan], [1.3, 65.0]]]], dtype=torch.float64)
+    # camera 0 by hand, gamma 0.01: same order (0.12 + 0.1, 0.13 + 0.3) -> 0.325; swapped
+    # (|0.50-0.47| + 0.01*10, |0.60-0.62| + 0.01*10) -> (0.13 + 0.12) / 2 = 0.125; the flipped forms
+    # (theta -/+ pi, -rho) are far (rho sums of ~200). Camera 1 has a NaN: no edges.
+    loss = shaft_loss(lines, ref, gamma=0.01)
+    assert torch.isfinite(loss).all()
+    assert math.isclose(float(loss.detach()[0]), 0.125, rel_tol=1e-9)
+    loss.sum().backward()
+    assert torch.isfinite(lines.grad).all()
+    assert torch.equal(lines.grad[0, 1], torch.zeros(2, 2, dtype=torch.float64))
+    assert torch.allclose(lines.grad[0, 0], torch.tensor([[0.5, 0.005], [-0.5, 0.005]], dtype=torch.float64))
+    # Equal to the loss of camera 0 alone, and the same with an explicit valid mask.
+    assert math.isclose(float(shaft_loss(lines[:, :1].detach(), ref[:, :1], gamma=0.01)[0]), 0.125, rel_tol=1e-9)
+    valid = torch.tensor([[True, True]])
+    assert math.isclose(float(shaft_loss(lines.detach(), ref, 0.01, valid)[0]), 0.125, rel_tol=1e-9)
+    # Both cameras out (one invalid, one NaN): finite, zero, finite gradients.
+    lines2 = lines.detach().clone().requires_grad_(True)
+    l2 = shaft_loss(lines2, ref, 0.01, torch.tensor([[False, True]]))
+    l2.sum().backward()
+    assert float(l2.detach()) == 0.0 and torch.isfinite(lines2.grad).all()
+
+
+# ---- 5. prediction files and per-trajectory metrics ------------------------------------------------
+
+def _pose(t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = t
+    return T
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    R = np.eye(4)
+    R[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    return R
+
+
+def _tiny_frames() -> FrameSet:
+    """2 trajectories x 5 frames, interleaved rows; tb's last frame has no valid ground truth."""
+    N = 10
+    traj = np.array(["ta", "tb"] * 5)
+    idx = np.repeat(np.arange(5), 2)
+    T_gt = np.stack([_pose((0.01 * i, 0.002 * i, 0.1 + 0.001 * i + (0.02 if t == "tb" else 0.0)))
+                     for t, i in zip(traj, idx)])
+    T_obs = T_gt.copy()
+    T_obs[traj == "ta", :3, 3] += (0.003, 0.004, 0.0)  # 5 mm every frame
+    T_obs[traj == "tb", 2, 3] += np.array([0.006, -0.006, 0.006, -0.006, 0.006])  # 6 mm along z
+    gt_valid = ~((traj == "tb") & (idx == 4))
+    return FrameSet(
+        trajectory=traj, scenario=np.array(["s"] * N), calib_set=np.array(["seen"] * N), frame_index=idx,
+        stamp_ns=1_700_000_000_000_000_000 + np.arange(N, dtype=np.int64) * 33_333_333,
+        masks=np.zeros((N, 2, 72, 96), np.uint8), keypoints=np.zeros((N, 2, 6, 2), np.float32),
+        keypoint_conf=np.ones((N, 2, 6), np.float32), lines=np.zeros((N, 2, 2, 2), np.float32),
+        lines_valid=np.ones((N, 2), bool), theta_obs=np.zeros((N, 10), np.float32), T_obs=T_obs, T_gt=T_gt,
+        gt_valid=gt_valid, cameras={"seen": StereoCamera()})
+
+
+def test_write_predictions_is_plain_parquet(tmp_path):
+    frames = _tiny_frames()
+    N = len(frames)
+    T = (np.arange(16, dtype=np.float64).reshape(1, 4, 4) + 100.0 * np.arange(N)[:, None, None]) / 7.0
+    pred = Prediction(T=T, jaw=np.linspace(0.0, 0.9, N), iterations=np.arange(N) * 3)
+    path = tmp_path / "predictions" / "gradient_descent.parquet"
+    write_predictions(path, frames, pred)
+    table = pq.read_table(path)
+    assert table.column_names == ["trajectory", "stamp_ns", "frame_index", "T_cam_eef_hat", "jaw_hat", "iterations"]
+    assert table.schema.field("T_cam_eef_hat").type == pa.list_(pa.float64(), 16)
+    assert table.schema.field("stamp_ns").type == pa.int64()
+    rows = table.to_pylist()
+    assert len(rows) == N
+    for i, row in enumerate(rows):
+        assert row["trajectory"] == frames.trajectory[i]
+        assert row["stamp_ns"] == int(frames.stamp_ns[i])  # no precision lost on 1.7e18
+        assert row["frame_index"] == int(frames.frame_index[i])
+        assert row["T_cam_eef_hat"][3] == T[i, 0, 3] and row["T_cam_eef_hat"][4] == T[i, 1, 0]  # row-major
+        assert row["T_cam_eef_hat"] == T[i].reshape(-1).tolist()
+        assert row["jaw_hat"] == pred.jaw[i] and row["iterations"] == 3 * i
+    traj, T_back = read_predictions(path)
+    assert traj.tolist() == frames.trajectory.tolist() and np.array_equal(T_back, T)
+
+    u = uncorrected(frames)
+    assert np.array_equal(u.T, frames.T_obs) and not u.iterations.any()
+
+
+def test_per_trajectory_metrics_match_hand_computed_rmse():
+    frames = _tiny_frames()
+    traj, idx = frames.trajectory, frames.frame_index
+    T_net = frames.T_gt.copy()
+    T_net[traj == "ta", :3, 3] += (0.0006, 0.0008, 0.0)  # 1 mm every frame
+    T_net[traj == "ta"] = T_net[traj == "ta"] @ _rot_z(2.0)  # and 2 degrees of yaw
+    T_net[traj == "tb", 0, 3] += np.array([0.001, 0.001, 0.001, 0.002, 5.0])  # last frame: invalid ground truth
+    T_obs_bad = frames.T_obs.copy()
+    T_obs_bad[(traj == "tb") & (idx == 4), 0, 3] += 5.0  # a huge error where the ground truth is invalid
+    preds = {"uncorrected": Prediction(T_obs_bad, np.zeros(10), np.zeros(10, np.int64)),
+             "net": Prediction(T_net, np.zeros(10), np.ones(10, np.int64))}
+    out = per_trajectory(frames, preds)
+    assert [r["trajectory"] for r in out["net"]] == ["ta", "tb"]
+    ta_u, tb_u = out["uncorrected"]
+    ta_n, tb_n = out["net"]
+
+    assert math.isclose(ta_u["rmse_euclidean"], 5.0, rel_tol=1e-9)
+    assert math.isclose(ta_u["rmse_x"], 3.0, rel_tol=1e-9) and math.isclose(ta_u["rmse_y"], 4.0, rel_tol=1e-9)
+    assert ta_u["rmse_z"] < 1e-9 and math.isnan(ta_n["reduction_rmse_z"])  # nothing to reduce
+    assert math.isclose(ta_n["rmse_euclidean"], 1.0, rel_tol=1e-9)
+    assert math.isclose(ta_n["reduction_rmse_euclidean"], 80.0, rel_tol=1e-9)
+    assert math.isclose(ta_n["reduction_rmse_x"], 80.0, rel_tol=1e-9)
+    assert math.isclose(ta_n["rot_rmse_geodesic"], 2.0, rel_tol=1e-6)
+    assert math.isclose(ta_n["rot_rmse_yaw"], 2.0, rel_tol=1e-6) and ta_n["rot_rmse_roll"] < 1e-9
+    assert ta_u["rot_rmse_geodesic"] < 1e-6
+    # NRMSE: x of ta spans 0..40 mm.
+    assert math.isclose(ta_u["nrmse_x"], 100.0 * 3.0 / 40.0, rel_tol=1e-9)
+
+    # tb: 4 valid frames. Uncorrected 6 mm along z each; net 1, 1, 1, 2 mm along x.
+    assert math.isclose(tb_u["rmse_euclidean"], 6.0, rel_tol=1e-9)
+    assert math.isclose(tb_u["rmse_z"], 6.0, rel_tol=1e-9)
+    expected = math.sqrt((1 + 1 + 1 + 4) / 4)
+    assert math.isclose(tb_n["rmse_euclidean"], expected, rel_tol=1e-9)
+    assert math.isclose(tb_n["reduction_rmse_euclidean"], 100.0 * (6.0 - expected) / 6.0, rel_tol=1e-9)
+    assert math.isclose(tb_n["reduction_rmse_z"], 100.0, rel_tol=1e-9)
+    for r in out["uncorrected"]:
+        assert r["reduction_rmse_euclidean"] == 0.0
+
+    # A trajectory asked for but absent (fewer than 2 valid frames) is left out.
+    assert [r["trajectory"] for r in per_trajectory(frames, preds, ["tb", "tc"])["net"]] == ["tb"]
+
+
+# ---- 6. the gradient-descent baseline --------------------------------------------------------------
+
+def _smooth_trajectory(sampler: SyntheticSampler, n: int, step: torch.Tensor):
+    """theta_true of n frames moving by `step` per frame from one sampled in-view frame, all observed
+    with that frame's error (a constant hand-eye/joint offset, as on a robot); references rendered
+    as the sampler renders them."""
+    b = sampler.sample(1)
+    error = (b.theta_obs - b.theta_true).double()
+    theta_true = b.theta_true.double() + torch.arange(n, dtype=torch.float64)[:, None] * step
+    frames = theta_to_frames(theta_true)
+    masks = (hard_masks(frames, sampler.camera, sampler.sides) > 0).astype(np.uint8) * 255
+    r = render_frames(frames.float(), sampler.feature_camera, sampler.sides, silhouettes=False)
+    return theta_true, theta_true + error, masks, r.keypoints.numpy(), r.lines.numpy()
+
+
+def _gd_frames(scene):
+    sampler = SyntheticSampler(scene, 96, 72, seed=5)
+    step = torch.tensor([3e-4, -2e-4, 3e-4, 0.004, -0.003, 0.002, 0.01, -0.01, 0.008, 0.02], dtype=torch.float64)
+    parts = [_smooth_trajectory(sampler, 3, step), _smooth_trajectory(sampler, 2, -step)]
+    theta_true = torch.cat([p[0] for p in parts])
+    theta_obs = torch.cat([p[1] for p in parts]).float()
+    traj = np.array(["t0"] * 3 + ["t1"] * 2)
+    fidx = np.array([0, 1, 2, 0, 1])
+    order = np.array([2, 3, 0, 4, 1])  # rows not in frame order, trajectories mixed
+    N = len(traj)
+    T_true = theta_to_eef(theta_true).numpy()
+    frames = FrameSet(
+        trajectory=traj[order], scenario=np.array(["s"] * N), calib_set=np.array(["seen"] * N),
+        frame_index=fidx[order], stamp_ns=np.arange(N, dtype=np.int64)[order],
+        masks=np.concatenate([p[2] for p in parts])[order], keypoints=np.concatenate([p[3] for p in parts])[order],
+        keypoint_conf=np.ones((N, 2, 6), np.float32), lines=np.concatenate([p[4] for p in parts])[order],
+        lines_valid=np.ones((N, 2), bool), theta_obs=theta_obs.numpy()[order],
+        T_obs=theta_to_eef(theta_obs.double()).numpy()[order], T_gt=T_true[order], gt_valid=np.ones(N, bool),
+        cameras={"seen": sampler.scene.camera})
+    return frames, theta_true[order], sampler
+
+
+def test_gradient_descent_reduces_the_pose_and_keypoint_errors(scene):
+    frames, theta_true, sampler = _gd_frames(scene)
+    assert frames.masks.shape == (5, 2, 72, 96) and frames.masks.max() == 255
+    # Depth is the slow direction: at 30 iterations (Adam, constant lr 0.3) a frame's loss has fallen
+    # but its z can still be overshooting; by 100 every frame has converged to well under a mm.
+    max_it = 100
+    pred = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=max_it)
+    assert pred.T.shape == (5, 4, 4) and pred.iterations.shape == (5,)
+    first = frames.frame_index == 0
+    assert (pred.iterations[first] > 0).all()
+    assert ((pred.iterations >= 0) & (pred.iterations <= max_it)).all()
+
+    T_true = theta_to_eef(theta_true).numpy()
+    err_obs = np.linalg.norm(frames.T_obs[:, :3, 3] - T_true[:, :3, 3], axis=-1)
+    err_gd = np.linalg.norm(pred.T[:, :3, 3] - T_true[:, :3, 3], axis=-1)
+    assert (err_gd < 0.5 * err_obs).all(), (err_obs * 1e3, err_gd * 1e3)
+    assert err_gd.mean() < 0.2 * err_obs.mean(), (err_obs * 1e3, err_gd * 1e3)
+
+    # The end effector re-projected into the full-resolution left image, against the true pose's.
+    cam = sampler.scene.camera
+
+    def project(T):
+        p = np.asarray(T)[:, :3, 3]
+        return np.stack((cam.fx * p[:, 0] / p[:, 2] + cam.cx, cam.fy * p[:, 1] / p[:, 2] + cam.cy), -1)
+
+    px_obs = np.linalg.norm(project(frames.T_obs) - project(T_true), axis=-1)
+    px_gd = np.linalg.norm(project(pred.T) - project(T_true), axis=-1)
+    assert px_obs.mean() > 3.0  # the observation is visibly off
+    assert (px_gd < px_obs).all(), (px_obs, px_gd)
+    assert px_gd.mean() < 0.5 * px_obs.mean(), (px_obs, px_gd)
+
+
+def test_gradient_descent_stop_loss_and_first_frames(scene):
+    frames, theta_true, _ = _gd_frames(scene)
+    # A stop loss every frame already meets: no iteration, the start is kept (theta_obs for first frames).
+    done = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5)
+    assert not done.iterations.any()
+    first = frames.frame_index == 0
+    assert np.allclose(done.T[first], frames.T_obs[first], atol=1e-6)
+    # A first frame's estimate depends on its own frame only (not on the other rows).
+    pred = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
+    alone = gradient_descent(frames.subset(first), True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
+    assert np.allclose(alone.T, pred.T[first], atol=1e-7)
+    assert (pred.iterations == 8).all() and (alone.iterations == 8).all()
