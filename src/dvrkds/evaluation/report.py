@@ -70,10 +70,12 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
                      max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
                      progress: Callable[[int, int], None] | None = None) -> Prediction:
     """The per-frame baseline (paper II.G): Adam on the training loss over theta, each frame
-    warm-started from the previous frame's estimate theta_hat (the first frame of a trajectory
-    from theta_obs), stopping at `stop_loss` (the network's mean validation loss) or
-    `max_iterations`. The trajectories advance in lockstep, one frame each per step, as one batch
-    (each frame still stops on its own)."""
+    warm-started from the previous frame's estimate carried along with the robot's own motion
+    (theta_obs + the previous frame's theta_hat - theta_obs; starting at the previous theta_hat
+    itself would drop the joint motion in between), the first frame of a trajectory from theta_obs,
+    stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`. The
+    trajectories advance in lockstep, one frame each per step, as one batch (each frame still
+    stops on its own)."""
     sides = ("left", "right") if stereo else ("left",)
     C = len(sides)
     theta = np.empty((len(frames), 10))
@@ -82,7 +84,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
     for name in sorted(set(frames.calib_set.tolist())):
         rows_of = [np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name)) for t in frames.trajectories()]
         rows_of = [r[np.argsort(frames.frame_index[r], kind="stable")] for r in rows_of if len(r)]
-        previous = [None] * len(rows_of)  # previous frame's estimate per trajectory
+        previous = [None] * len(rows_of)  # previous frame's correction per trajectory
         for step in range(max((len(r) for r in rows_of), default=0)):
             live = [j for j, r in enumerate(rows_of) if step < len(r)]
             rows = np.array([rows_of[j][step] for j in live])
@@ -90,7 +92,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
             start = b.theta_obs.double().clone()
             for k, j in enumerate(live):
                 if previous[j] is not None:
-                    start[k] = previous[j]
+                    start[k] += previous[j]
             ref = ToolRender(b.masks[:, :C], b.keypoints[:, :C], b.lines[:, :C])
             r = refine_pose(start, ref, b.camera, sides, weights, iterations=max_iterations, lr=lr, sigma=sigma,
                             stop_loss=stop_loss, cosine=False, keypoint_weights=b.keypoint_weights[:, :C],
@@ -99,7 +101,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
             theta[rows] = est.numpy()
             iters[rows] = r.iterations.numpy()
             for k, j in enumerate(live):
-                previous[j] = est[k]
+                previous[j] = est[k] - b.theta_obs[k].double()
             done += len(rows)
             if progress:
                 progress(done, len(frames))
