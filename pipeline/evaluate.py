@@ -60,7 +60,11 @@ ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradien
                  "ablation_no_keypoints", "ablation_no_edges"],
         "novel": ["uncorrected", "finetuned", "gradient_descent", "novel_fewshot"]}
 for split in EV.get("splits", ["test", "novel"]):
-    frames = load_frames(SHARDS, split, W, H)
+    try:
+        frames = load_frames(SHARDS, split, W, H)
+    except InputError as exc:
+        print(f"evaluate: split {split} skipped: {exc}", flush=True)
+        continue
     if len(frames) == 0:
         print(f"evaluate: split {split} is empty; skipped", flush=True)
         continue

@@ -18,6 +18,7 @@ import torch
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.distributed import process_group, world
 from dvrkds.correction.recipes import TrainSettings, train_method
+from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
 
 ctx = StageContext.from_env()
@@ -36,9 +37,17 @@ def log(text: str) -> None:
         print(text, flush=True)
 
 
+def frames_of(split):
+    try:
+        return load_frames(SHARDS, split, W, H)
+    except InputError as exc:
+        raise SystemExit(f"error: train: {exc} (the campaign needs trajectories in the train and validation splits; "
+                         f"simulate more, e.g. dvrkds simulate data/raw -n 2)") from None
+
+
 with process_group():
-    train = load_frames(SHARDS, "train", W, H)
-    val = load_frames(SHARDS, "validation", W, H)
+    train = frames_of("train")
+    val = frames_of("validation")
     log(f"train: {len(train)} training frames ({len(train.trajectories())} trajectories), {len(val)} validation frames; "
         f"methods {', '.join(SETTINGS.methods)}; seeds {list(SETTINGS.seeds)}")
     summary, trained = {}, {}
@@ -50,8 +59,11 @@ with process_group():
         trained[method] = train_method(SETTINGS, method, train, val, OUT, RESUME, log=log)
         summary[method] = trained[method].record
     if "novel_fewshot" in SETTINGS.methods:
-        novel = load_frames(SHARDS, "novel", W, H)
-        names = sorted(novel.trajectories())
+        try:
+            novel = load_frames(SHARDS, "novel", W, H)
+        except InputError:  # no novel trajectories in this campaign
+            novel = None
+        names = sorted(novel.trajectories()) if novel is not None else []
         n = SETTINGS.fewshot_trajectories
         if len(names) <= n:
             log(f"train: novel_fewshot skipped: the novel split has {len(names)} trajectories, "

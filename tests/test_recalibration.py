@@ -25,7 +25,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
     shutil.copytree(ROOT / "pipeline", ws / "pipeline")
     shutil.copytree(calib, ws / "calib")
     shutil.copytree(raw, ws / "data" / "raw")
-    run_dvrkds(ws, "run", "-j", "2", check=True)
+    run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
     before = {s: _out_ids(ws, s) for s in ("ingest", "sync", "rectify", "segment", "features", "labels")}
     split_before = (ws / "data" / "work" / "split.yaml").read_bytes()
@@ -40,7 +40,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
 
     status = run_dvrkds(ws, "status", check=True).stdout
     assert "calib/seen/left.yaml" in status, status
-    r = run_dvrkds(ws, "run", "-j", "2", check=True)
+    r = run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     after = {s: _out_ids(ws, s) for s in before}
     for stage in ("ingest", "sync", "labels"):
         assert after[stage] == before[stage], f"{stage} re-ran:\n{r.stdout}\n{r.stderr}"
@@ -51,5 +51,6 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
             else:
                 assert after[stage][name] == before[stage][name], f"{stage}/{name} (novel) re-ran"
     assert (ws / "data" / "work" / "split.yaml").read_bytes() == split_before
-    lines = [line for line in run_dvrkds(ws, "status", check=True).stdout.splitlines() if line.strip()]
+    lines = [line for line in run_dvrkds(ws, "status", check=True).stdout.splitlines()
+             if line.strip() and line.split()[0] not in ("train", "evaluate")]  # the model stages were not asked for
     assert lines and all("up to date" in line for line in lines), lines

@@ -110,7 +110,7 @@ def feature_vector(
         stereo, the left-minus-right difference of the x differences (the disparity change: depth) in
         units of 2 px, lines as
         (cos 2theta, sin 2theta, rho / diagonal) (continuous across the theta wrap),
-        theta_obs / THETA_SCALE.
+        and their differences (`line_differences`), theta_obs / THETA_SCALE.
     """
     B = theta_obs.shape[0]
     parts = []
@@ -127,9 +127,31 @@ def feature_vector(
         for ln in (lines_ref, lines_obs):
             th, rho = ln[..., 0], ln[..., 1]
             parts.append(torch.stack((torch.cos(2 * th), torch.sin(2 * th), rho / diag), dim=-1).reshape(B, -1))
+        parts.append(line_differences(lines_ref, lines_obs).reshape(B, -1))
     scale = torch.tensor(THETA_SCALE, dtype=theta_obs.dtype, device=theta_obs.device)
     parts.append(theta_obs / scale)
     return torch.cat(parts, dim=-1)
+
+
+def line_differences(lines_ref: torch.Tensor, lines_obs: torch.Tensor) -> torch.Tensor:
+    """Reference-minus-rendered differences of the two shaft edges, (B, C, 2, 2) -> (B, C, 2, 2):
+    per edge (dtheta in degrees, drho in units of 2 px), edges paired in whichever order is closer
+    and each compared in whichever (theta, rho) ~ (theta - pi, -rho) form is closer, so that the
+    numbers stay small and continuous. The change of the shaft's apparent width (the edges' rho
+    apart) is the strongest single-camera depth cue, a few px per centimetre."""
+
+    def diff(ref: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        dt = ref[..., 0] - obs[..., 0]
+        dr = ref[..., 1] - obs[..., 1]
+        dt_f = dt - torch.sign(dt) * math.pi
+        dr_f = -ref[..., 1] - obs[..., 1]
+        flip = dt_f.abs() + 0.01 * dr_f.abs() < dt.abs() + 0.01 * dr.abs()
+        return torch.stack((torch.where(flip, dt_f, dt), torch.where(flip, dr_f, dr)), dim=-1)
+
+    same, swapped = diff(lines_ref, lines_obs), diff(lines_ref.flip(-2), lines_obs)
+    cost = lambda d: (d[..., 0].abs() + 0.01 * d[..., 1].abs()).sum(-1, keepdim=True)  # noqa: E731
+    d = torch.where((cost(swapped) < cost(same))[..., None], swapped, same)
+    return torch.stack((torch.rad2deg(d[..., 0]).clamp(-20, 20), (d[..., 1] / 2.0).clamp(-20, 20)), dim=-1)
 
 
 class CorrectionNet(nn.Module):
@@ -144,7 +166,7 @@ class CorrectionNet(nn.Module):
         if cfg.use_keypoints:
             n_features += 3 * C * K * 2 + (K if C == 2 else 0)
         if cfg.use_edges:
-            n_features += 2 * C * 2 * 3
+            n_features += 2 * C * 2 * 3 + C * 2 * 2
         self.vit = ViTEncoder(2 * C, cfg) if cfg.use_masks else None
         self.mlp = nn.Sequential(nn.Linear(n_features, cfg.mlp_hidden), nn.GELU(), nn.Linear(cfg.mlp_hidden, cfg.mlp_hidden), nn.GELU())
         fused = cfg.mlp_hidden + (cfg.dim if cfg.use_masks else 0)
