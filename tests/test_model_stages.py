@@ -1,0 +1,118 @@
+"""The train and evaluate stages end to end through `dvrkds run evaluate` on a tiny simulated
+campaign (2 scenarios x 2 trajectories + 2 novel, 1.5 s each) with tiny settings (`-S`): the model
+files load, the predictions are what the shards say (the uncorrected method is the shards'
+T_cam_eef_obs), the metrics recomputed from the prediction files and the shards' ground truth
+agree with metrics.json, and every table and plot is written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from test_labels_common import ROOT, run_dvrkds, simulate
+
+SETTINGS = [
+    "train.model={image_width: 48, image_height: 36, patch: 12, dim: 32, depth: 1, heads: 2, mlp_hidden: 32, fusion_hidden: 32, dropout: 0.0}",
+    "train.pretrain={epochs: 1, samples: 64, val_samples: 32, scenes: 2, freeze_k_epochs: 0, patience: 1}",
+    "train.finetune={epochs: 2, patience: 2}",
+    "train.fewshot={trajectories: 1, epochs: 1, patience: 1}",
+    "train.methods=[scratch_mono, finetuned, novel_fewshot]",
+    "train.batch_size=16",
+    "evaluate.speed={warmup: 2, frames: 6, gd_frames: 3}",
+    "evaluate.gradient_descent={max_iterations: 5, lr: 0.3}",
+]
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    out = tmp_path_factory.mktemp("model_stages")
+    raw, calib = simulate(out / "campaign", trajectories=2, duration=1.5, novel=2, scenarios=("plain", "tissue"), seed=5, jobs=2)
+    ws = out / "ws"
+    ws.mkdir()
+    for f in ("stages.yaml", "params.yaml"):
+        shutil.copy(ROOT / f, ws / f)
+    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
+    shutil.copytree(calib, ws / "calib")
+    shutil.copytree(raw, ws / "data" / "raw")
+    args = ["run", "evaluate", "-j", "2"]
+    for s in SETTINGS:
+        args += ["-S", s]
+    r = run_dvrkds(ws, *args)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:] + (ws / "data/logs/train.log").read_text()[-3000:]
+    return ws
+
+
+def test_models_are_written_and_load(workspace):
+    from dvrkds.correction.checkpoint import load_model, read_config
+
+    for method in ("scratch_mono", "finetuned", "novel_fewshot"):
+        model = load_model(workspace / "data/models" / method)
+        cfg = read_config(workspace / "data/models" / method)
+        assert model.cfg.image_width == 48 and model.cfg.depth == 1
+        assert model.cfg.stereo == (method != "scratch_mono")
+        phases = cfg["curves"]
+        assert "finetune" in phases or "fewshot" in phases
+        assert np.isfinite(cfg["best_validation_loss"])
+    assert "pretrain" in read_config(workspace / "data/models/finetuned")["curves"]
+    few = read_config(workspace / "data/models/novel_fewshot")
+    assert len(few["adapted_on"]) == 1 and few["evaluate_on"] and set(few["adapted_on"]).isdisjoint(few["evaluate_on"])
+
+
+def _shards(ws, split):
+    from dvrkds.dataset import ShardReader
+
+    r = ShardReader(ws / "data/shards", split=split)
+    cols = ["trajectory", "frame_index", "T_cam_eef_obs", "T_cam_eef_gt", "gt_valid"]
+    parts = list(r.iter_batches(10_000, cols))
+    return {k: np.concatenate([p[k] for p in parts]) for k in cols}
+
+
+def test_predictions_match_the_shards_and_the_metrics(workspace):
+    reports = workspace / "data/reports"
+    truth = _shards(workspace, "test")
+    files = sorted(p.stem for p in (reports / "predictions/test").glob("*.parquet"))
+    assert files == ["finetuned", "gradient_descent", "scratch_mono", "uncorrected"]
+    metrics = json.loads((reports / "metrics.json").read_text())["test"]
+    for method in files:
+        t = pq.read_table(reports / "predictions/test" / f"{method}.parquet")
+        assert t.column_names == ["trajectory", "stamp_ns", "frame_index", "T_cam_eef_hat", "jaw_hat", "iterations"]
+        assert t.num_rows == len(truth["trajectory"])
+        T = np.array(t.column("T_cam_eef_hat").to_pylist()).reshape(-1, 4, 4)
+        traj = np.array(t.column("trajectory").to_pylist())
+        assert (traj == truth["trajectory"].astype(str)).all() and (t.column("frame_index").to_numpy() == truth["frame_index"]).all()
+        iters = t.column("iterations").to_numpy()
+        if method == "uncorrected":
+            np.testing.assert_allclose(T, truth["T_cam_eef_obs"], atol=1e-12)
+            assert (iters == 0).all()
+        elif method == "gradient_descent":
+            assert (iters >= 0).all() and (iters <= 5).all()  # (a tiny model's validation loss: often met at the start)
+        else:
+            assert (iters == 1).all()
+        # the Euclidean RMSE per trajectory, recomputed from the files alone
+        for rec in metrics[method]:
+            keep = (traj == rec["trajectory"]) & truth["gt_valid"].astype(bool)
+            d = (T[keep, :3, 3] - truth["T_cam_eef_gt"][keep, :3, 3]) * 1000.0
+            assert rec["rmse_euclidean"] == pytest.approx(float(np.sqrt((d ** 2).sum(1).mean())), rel=1e-9)
+
+
+def test_tables_plots_and_targets(workspace):
+    reports = workspace / "data/reports"
+    for name in ("table1_translation", "table2_rotation", "table_novel", "table3_speed"):
+        for ext in ("md", "csv", "json"):
+            assert (reports / f"{name}.{ext}").stat().st_size > 0
+    md = (reports / "table1_translation.md").read_text()
+    assert "| finetuned | RMSE (mm)" in md and "| gradient_descent | Error reduction" in md
+    speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
+    assert {(r["mode"], r["method"]) for r in speed} == {("Mono", "network"), ("Stereo", "network"),
+                                                         ("Mono", "gradient descent"), ("Stereo", "gradient descent")}
+    assert all(r["fps_mean"] > 0 for r in speed)
+    targets = json.loads((reports / "targets.json").read_text())
+    assert len(targets) == 7 and all(t["measured"] is not None for t in targets)
+    for png in ("loss_curves", "test_trajectory", "error_densities", "outlines"):
+        assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [
+        "finetuned", "gradient_descent", "novel_fewshot", "uncorrected"]
