@@ -14,7 +14,8 @@ What is measured (truth.parquet is read here only, never by the pipeline):
   pipeline's left and right rectified masks, per pair (sub-pixel, parabolic peak); reported next to
   the same figure on the truth masks (the method's floor: perspective makes profiles differ a bit).
 - segment: IoU of the default back-end's masks with the true masks, mean per scenario.
-- features: shaft lines vs the truth's (theta, rho) (edges matched by the better of the two
+- features: shaft lines vs the truth's (theta, rho), the truth mapped from the true camera's rectified
+  pixels into those of the calibration the pipeline used (edges matched by the better of the two
   orderings), median errors; detection rate on frames where the shaft is visible over 50 px (length
   of the shaft axis from the shaft-end keypoint to the image border, inside the image); rectified
   DeepLabCut keypoints vs the truth's (informational: the detections carry 1-3 px noise).
@@ -52,6 +53,25 @@ def sh(cmd, cwd, env=None):
         print(r.stdout[-3000:], r.stderr[-3000:])
         raise SystemExit(f"failed: {' '.join(map(str, cmd))}")
     return time.perf_counter() - t
+
+
+def line_in_calibration(line: np.ndarray, true_cam, calib, side: str, size=(640, 480)) -> np.ndarray:
+    """A true shaft edge (theta, rho) in the TRUE camera's rectified pixels, expressed in the rectified
+    pixels of the calibration the pipeline used (what its lines are in): points along the line in
+    the image, through the true camera to raw pixels, rectified with the calibration, refitted."""
+    th, rho = float(line[0]), float(line[1])
+    n, d = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+    t = np.linspace(-1000.0, 1000.0, 801)
+    pts = rho * n + t[:, None] * d
+    W, H = size
+    pts = pts[(pts[:, 0] >= 0) & (pts[:, 0] <= W - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= H - 1)]
+    if len(pts) < 2:
+        return np.array([th, rho])
+    q = calib.rectify_points(true_cam.distort_points(pts, side), side).astype(np.float32)
+    vx, vy, x0, y0 = cv2.fitLine(q, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+    th2 = math.atan2(float(vx), -float(vy)) % math.pi
+    r2 = float(x0) * math.cos(th2) + float(y0) * math.sin(th2)
+    return np.array([th2, r2])
 
 
 def line_errors(est: np.ndarray, tru: np.ndarray) -> tuple[float, float, float, float]:
@@ -226,7 +246,9 @@ def main() -> None:
                     det_n += 1
                     if row[f"lines_valid_{s}"]:
                         det_ok += 1
-                        a0, a1, r0, r1 = line_errors(np.asarray(row[f"lines_{s}"]), np.asarray(row[f"lines_{s}_true"]))
+                        tl = np.asarray(row[f"lines_{s}_true"]).reshape(2, 2)
+                        tl = np.stack([line_in_calibration(e, true_cam, calib, s) for e in tl]).reshape(-1)
+                        a0, a1, r0, r1 = line_errors(np.asarray(row[f"lines_{s}"]), tl)
                         ang += [math.degrees(a0), math.degrees(a1)]
                         rho += [r0, r1]
                 est = np.asarray(row[f"keypoints_{s}"]).reshape(6, 2)

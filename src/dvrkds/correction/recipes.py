@@ -55,6 +55,7 @@ class Phase:
     patience: int = 2
     freeze_k_epochs: int = 0
     lr: float | None = None  # None: the common lr
+    steps: int | None = None  # at most this many batches per epoch (None: all), for large campaigns
 
 
 @dataclass
@@ -131,7 +132,7 @@ class TrainSettings:
     def fit_config(self, phase: Phase, seed: int) -> FitConfig:
         return FitConfig(epochs=phase.epochs, lr=self.lr if phase.lr is None else phase.lr, weight_decay=self.weight_decay,
                          patience=phase.patience, freeze_k_epochs=phase.freeze_k_epochs, sigma=self.sigma,
-                         weights=self.loss, seed=seed)
+                         weights=self.loss, seed=seed, max_steps_per_epoch=phase.steps)
 
 
 def _converts(kind: type, value: Any) -> bool:
