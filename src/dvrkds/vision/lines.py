@@ -67,9 +67,17 @@ def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, size: tuple[i
 
 
 def _fit(points: np.ndarray) -> tuple[float, float]:
+    """Least-squares line through Canny edge pixels of a binary mask, as (theta, rho).
+
+    On a binary step, cv2.Canny marks the pixel on the LOWER-coordinate side of the boundary along
+    the gradient's dominant axis (the background pixel of a rising edge, the foreground pixel of a
+    falling one), so the pixels sit half a pixel before the true boundary along x (near-vertical
+    edges) or y (near-horizontal ones): the fitted line is moved back by that half pixel."""
     vx, vy, x0, y0 = cv2.fitLine(points.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
     theta = math.atan2(float(vx), -float(vy)) % math.pi
-    return theta, float(x0) * math.cos(theta) + float(y0) * math.sin(theta)
+    c, s = math.cos(theta), math.sin(theta)
+    half = 0.5 * (c if abs(c) >= abs(s) else s)
+    return theta, float(x0) * c + float(y0) * s + half
 
 
 def _grow_fit(run: np.ndarray, min_points: int = 16, step_px: float = 1.5, look: int = 8,
