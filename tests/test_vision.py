@@ -160,3 +160,28 @@ def test_segmenter_backends(tmp_path):
     assert np.array_equal(seg.segment(np.zeros((4, 5, 3), np.uint8), "left", 3), np.where(m > 0, 255, 0))
     with pytest.raises(InputError, match="000004.png"):
         seg.segment(np.zeros((4, 5, 3), np.uint8), "left", 4)
+
+
+def test_edge_refinement_on_the_mask_box_equals_the_whole_image():
+    """The hsv back-end refines edges on the mask's bounding box plus a margin; on a small tool
+    (the box path) the result must equal the whole-image computation pixel for pixel."""
+    import cv2
+    import numpy as np
+
+    from dvrkds.vision.segmentation import HsvSegmenter
+
+    rng = np.random.default_rng(4)
+    img = np.empty((480, 640, 3), np.uint8)
+    img[:] = (40, 60, 200)  # saturated drape
+    img = cv2.add(img, rng.integers(0, 30, img.shape, dtype=np.uint8))
+    cv2.line(img, (300, 200), (420, 260), (90, 90, 90), 14)  # a small grey instrument piece
+    cv2.circle(img, (430, 262), 10, (170, 170, 170), -1)
+    img = cv2.GaussianBlur(img, (5, 5), 1.2)
+    seg = HsvSegmenter()
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    mask = cv2.inRange(hsv, (0, 0, 1), (180, 70, 255))
+    x, y, w, h = cv2.boundingRect(cv2.findNonZero(mask))
+    assert (w + 2 * seg.ROI_MARGIN) * (h + 2 * seg.ROI_MARGIN) < 0.8 * 640 * 480  # the box path is taken
+    boxed, full = seg._refine_edges(hsv, mask), seg._refine_edges_full(hsv, mask)
+    assert (full != mask).sum() > 20  # the refinement does grow the edges here
+    assert (boxed != full).sum() == 0

@@ -73,7 +73,29 @@ class HsvSegmenter:
             mask = self._refine_edges(hsv, mask)
         return mask
 
+    #: margin (px, a multiple of 4) kept around the mask when refining its edges: the band grown
+    #: (edge_px / 2) plus the local background window (9 cells of 4 px) plus the upsampling's cell
+    ROI_MARGIN = 64
+
     def _refine_edges(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Grow the mask to the 50 % chroma edge (see the module docstring), computed on the
+        mask's bounding box plus ROI_MARGIN (aligned to the 1/4-resolution grid): only the band
+        next to the mask can change, and the background estimate it needs lies within the margin."""
+        H, W = mask.shape
+        pts = cv2.findNonZero(mask)
+        if pts is None:
+            return mask
+        x, y, w, h = cv2.boundingRect(pts)
+        m = self.ROI_MARGIN
+        x0, y0 = max(0, (x - m) // 4 * 4), max(0, (y - m) // 4 * 4)
+        x1, y1 = min(W, -(-(x + w + m) // 4) * 4), min(H, -(-(y + h + m) // 4) * 4)
+        if (x1 - x0) * (y1 - y0) >= 0.8 * W * H:
+            return self._refine_edges_full(hsv, mask)
+        out = mask.copy()
+        out[y0:y1, x0:x1] = self._refine_edges_full(hsv[y0:y1, x0:x1], mask[y0:y1, x0:x1])
+        return out
+
+    def _refine_edges_full(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
         # chroma = max - min of B, G, R = S * V / 255 (one multiply instead of a split and four max/min)
         chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
         H, W = mask.shape
