@@ -116,3 +116,35 @@ def test_tables_plots_and_targets(workspace):
         assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [
         "finetuned", "gradient_descent", "novel_fewshot", "uncorrected"]
+
+
+def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
+    """pipeline/train.py launched by torchrun (2 CPU processes, gloo, DistributedDataParallel),
+    through a pretraining epoch with k frozen and a fine-tuning epoch; process 0 writes the model."""
+    import subprocess
+    import sys
+
+    import yaml
+
+    from dvrkds.correction.checkpoint import load_model, read_config
+
+    ws = tmp_path / "ddp"
+    (ws / "data").mkdir(parents=True)
+    shutil.copytree(workspace / "data/shards", ws / "data/shards")
+    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
+    shutil.copy(ROOT / "stages.yaml", ws / "stages.yaml")
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["train"].update(
+        model={"image_width": 48, "image_height": 36, "patch": 12, "dim": 32, "depth": 1, "heads": 2, "mlp_hidden": 32,
+               "fusion_hidden": 32, "dropout": 0.0},
+        methods=["finetuned"], batch_size=8, threads=1,
+        pretrain={"epochs": 2, "samples": 32, "val_samples": 16, "scenes": 2, "freeze_k_epochs": 1, "patience": 2},
+        finetune={"epochs": 1, "patience": 1, "steps": 2})
+    (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517"]
+    r = subprocess.run(torchrun + ["pipeline/train.py"], cwd=ws, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    model = load_model(ws / "data/models/finetuned")
+    assert model.cfg.dim == 32
+    curves = read_config(ws / "data/models/finetuned")["curves"]
+    assert len(curves["pretrain"]["train"]) == 2 and len(curves["finetune"]["train"]) == 1

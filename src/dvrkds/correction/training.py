@@ -214,7 +214,9 @@ def fit(
             start = cfg.epochs
     for epoch in range(start, cfg.epochs):
         torch.manual_seed(cfg.seed * 1000 + epoch)
-        model.set_k_trainable(epoch >= cfg.freeze_k_epochs)
+        frozen = epoch < cfg.freeze_k_epochs
+        if forward is None:  # (under DDP every parameter must keep requires_grad: k's gradient is dropped instead)
+            model.set_k_trainable(not frozen)
         model.train()
         total, n = 0.0, 0
         for step, batch in enumerate(train_batches(epoch)):
@@ -223,7 +225,7 @@ def fit(
             loss, _ = corrector_loss(net, batch, cfg.weights, cfg.sigma)
             opt.zero_grad()
             loss.mean().backward()
-            if not model.log_k.requires_grad:
+            if frozen:
                 model.log_k.grad = None
             opt.step()
             total += float(loss.detach().sum())
