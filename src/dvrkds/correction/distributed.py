@@ -33,6 +33,7 @@ def process_group():
         torch.cuda.set_device(device)
     try:
         yield device
+        dist.barrier()  # every rank done before any tears down (a rank leaving early can abort the others)
     finally:
         dist.destroy_process_group()
 
