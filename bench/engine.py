@@ -1,7 +1,7 @@
 """Engine benchmark: no-op status vs a full re-hash, and a one-calibration-file re-run, side by side.
 
     .venv/bin/python bench/engine.py                      # the issue's size: 200 trajectories x 3 stages,
-                                                          # 30,000 output files, about 2 GB, under /tmp
+                                                          # 30,000 output files, about 2 GB, in the temp folder
     .venv/bin/python bench/engine.py --trajectories 40 --total-mb 100   # a quick check
 
 It generates a workspace (raw "bags" per trajectory, 10 calibration sets, a manifest), runs the pipeline
@@ -100,15 +100,15 @@ def make_workspace(ws: Path, n: int, files_per_item: int, file_bytes: int, raw_b
     py = f"{sys.executable} pipeline/bench_stage.py"
     m = "data/raw/manifest.yaml"
     stages = {
-        "ingest": {"cmd": py + " ingest", "deps": [m, "data/raw"], "params": ["bench"], "outs": ["data/work/ingest"],
+        "ingest": {"cmd": py + " ingest", "deps": [m, "data/raw"], "params": ["bench"], "outs": ["data/interim/ingest"],
                    "meta": {"items": {"manifest": m, "deps": ["data/raw/{item}"]}}},
-        "rectify": {"cmd": py + " rectify", "deps": [m, "data/work/ingest", "calib"], "params": ["bench"],
-                    "outs": ["data/work/rectify"],
-                    "meta": {"items": {"manifest": m, "deps": ["data/work/ingest/{item}", "calib/{calibration}/left.yaml",
+        "rectify": {"cmd": py + " rectify", "deps": [m, "data/interim/ingest", "calib"], "params": ["bench"],
+                    "outs": ["data/interim/rectify"],
+                    "meta": {"items": {"manifest": m, "deps": ["data/interim/ingest/{item}", "calib/{calibration}/left.yaml",
                                                                 "calib/{calibration}/right.yaml"]}}},
-        "features": {"cmd": py + " features", "deps": [m, "data/work/rectify"], "params": ["bench"],
-                     "outs": ["data/work/features"],
-                     "meta": {"items": {"manifest": m, "deps": ["data/work/rectify/{item}"]}}},
+        "features": {"cmd": py + " features", "deps": [m, "data/interim/rectify"], "params": ["bench"],
+                     "outs": ["data/interim/features"],
+                     "meta": {"items": {"manifest": m, "deps": ["data/interim/rectify/{item}"]}}},
     }
     (ws / "stages.yaml").write_text(json.dumps({"stages": stages}, indent=1))
 
@@ -168,21 +168,21 @@ def main() -> None:
     ap.add_argument("--total-mb", type=float, default=2000, help="total size of the outputs")
     ap.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--dir", type=Path, default=None, help="parent folder (default: a temp dir under /tmp)")
+    ap.add_argument("--dir", type=Path, default=None, help="parent folder (default: the system temp folder)")
     ap.add_argument("--keep", action="store_true", help="keep the generated workspace")
     a = ap.parse_args()
 
     nout = a.trajectories * a.files_per_item * 3
     file_bytes = max(64, int(a.total_mb * 1e6 / nout))
-    parent = Path(tempfile.mkdtemp(prefix="dvrkds-bench-", dir=a.dir or "/tmp"))
+    parent = Path(tempfile.mkdtemp(prefix="dvrkds-bench-", dir=a.dir))
     ws = parent / "ws"
     try:
         print(f"workspace {ws}: {a.trajectories} trajectories x 3 stages, {nout} output files of {file_bytes} B "
               f"({nout * file_bytes / 1e9:.2f} GB), -j {a.jobs}")
         make_workspace(ws, a.trajectories, a.files_per_item, file_bytes, raw_bytes=64 * 1024)
         dt, _ = timed_cli(ws, "run", "-j", str(a.jobs))
-        n, size = du(ws / "data/work")
-        print(f"initial dvrkds run:                 {dt:8.2f} s  ({n} files, {size / 1e9:.2f} GB under data/work)")
+        n, size = du(ws / "data" / "interim")
+        print(f"initial dvrkds run:                 {dt:8.2f} s  ({n} files, {size / 1e9:.2f} GB under data/interim)")
 
         cli_times = [timed_cli(ws, "status")[0] for _ in range(a.repeat)]
         ip = [timed_status(ws, True) for _ in range(a.repeat)]

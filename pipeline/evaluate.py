@@ -22,6 +22,7 @@ from dvrkds.correction.checkpoint import load_model, read_config
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.recipes import TrainSettings
 from dvrkds.correction.training import predict
+from dvrkds.dataset.reader import ShardReader
 from dvrkds.errors import InputError
 from dvrkds.evaluation import plots, report, speed, tables
 from dvrkds.kinematics.parametrization import theta_to_frames
@@ -193,18 +194,15 @@ if "test" in frames_by_split:
     series.update({m: p[m].T[rows, :3, 3] * 1e3 for m in ("uncorrected", "finetuned", "gradient_descent") if m in p})
     plots.trajectory_axes((f.stamp_ns[rows] - f.stamp_ns[rows][0]) * 1e-9, series, OUT / "plots" / "test_trajectory.png",
                           f"T_cam_eef position, test trajectory {t}")
-errors = {}
-for split, f in frames_by_split.items():
-    ok = f.gt_valid
-    errors[split] = np.linalg.norm(f.T_obs[ok, :3, 3] - f.T_gt[ok, :3, 3], axis=1) * 1e3
-try:
-    from dvrkds.correction.data import load_frames as _load
-
-    for split in ("train", "validation"):
-        g = _load(SHARDS, split, 8, 6)
-        errors[split] = np.linalg.norm(g.T_obs[g.gt_valid, :3, 3] - g.T_gt[g.gt_valid, :3, 3], axis=1) * 1e3
-except InputError:
-    pass
+errors = {}  # the uncorrected hand-eye error of every split (poses only: no masks decoded)
+for split in ("train", "validation", "test", "novel"):
+    try:
+        poses = list(ShardReader(SHARDS, split=split).iter_batches(4096, ["T_cam_eef_obs", "T_cam_eef_gt", "gt_valid"]))
+    except InputError:
+        continue
+    T_obs, T_gt, ok = (np.concatenate([b[k] for b in poses]) for k in ("T_cam_eef_obs", "T_cam_eef_gt", "gt_valid"))
+    ok = ok.astype(bool)
+    errors[split] = np.linalg.norm(T_obs[ok, :3, 3] - T_gt[ok, :3, 3], axis=1) * 1e3
 plots.error_densities({k: errors[k] for k in ("train", "validation", "test", "novel") if k in errors},
                       OUT / "plots" / "error_densities.png")
 if "test" in frames_by_split:  # paper Fig. 1: outlines over a rectified image
@@ -212,20 +210,21 @@ if "test" in frames_by_split:  # paper Fig. 1: outlines over a rectified image
     i = int(np.flatnonzero(f.trajectory == f.trajectories()[0])[len(f) // (2 * len(f.trajectories()))])
     cam = f.cameras[f.calib_set[i]]
     theta_obs = torch.as_tensor(f.theta_obs[i:i + 1], dtype=torch.float64)
-    img_path = ctx.root / "data/work/rectify" / f.trajectory[i] / "images.parquet"
+    img_path = ctx.root / "data" / "work" / "rectify" / f.trajectory[i] / "images.parquet"
     image = None
     if img_path.is_file():
         t = pq.read_table(img_path, columns=["pair_index", "image_left"])
         where = np.flatnonzero(t.column("pair_index").to_numpy() == f.frame_index[i])
         if len(where):
             image = cv2.imdecode(np.frombuffer(t.column("image_left")[int(where[0])].as_py(), np.uint8), cv2.IMREAD_COLOR)
-    ref = load_frames(SHARDS, "test", cam.width, cam.height, trajectory=f.trajectory[i])
-    j = int(np.flatnonzero(ref.frame_index == f.frame_index[i])[0])
+    rows_of_traj = list(ShardReader(SHARDS, split="test", trajectory=f.trajectory[i]).iter_batches(4096, ["frame_index", "mask_left"]))
+    png = next(b["mask_left"][k] for b in rows_of_traj for k in np.flatnonzero(b["frame_index"] == f.frame_index[i]))
+    reference_mask = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
     if image is None:
         image = np.full((cam.height, cam.width, 3), 60, np.uint8)
     model = models["finetuned"]
     theta_hat = predict(model, f.batch(np.array([i]), W, H), SETTINGS.sigma).double()
-    masks = {"reference mask": ref.masks[j, 0],
+    masks = {"reference mask": reference_mask,
              "uncorrected": hard_masks(theta_to_frames(theta_obs), cam, ("left",))[0, 0],
              "corrected": hard_masks(theta_to_frames(theta_hat), cam, ("left",))[0, 0]}
     plots.outline_overlay(image, masks, OUT / "plots" / "outlines.png")

@@ -130,6 +130,18 @@ def simulate(out: Path, trajectories: int = 1, duration: float = 2.0, novel: int
     return raw, calib
 
 
+def campaign_workspace(ws: Path, raw: Path, calib: Path) -> Path:
+    """A workspace at ws holding this repository's stages.yaml, params.yaml and pipeline/ and a
+    campaign (data/raw, calib) from `simulate`."""
+    ws.mkdir(parents=True)
+    for f in ("stages.yaml", "params.yaml"):
+        shutil.copy(ROOT / f, ws / f)
+    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
+    shutil.copytree(calib, ws / "calib")
+    shutil.copytree(raw, ws / "data" / "raw")
+    return ws
+
+
 # ---- cached fixtures shared by the test modules (one simulated campaign per pytest process) -------
 
 import functools  # noqa: E402

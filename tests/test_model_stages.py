@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from test_labels_common import ROOT, run_dvrkds, simulate
+from test_labels_common import ROOT, campaign_workspace, run_dvrkds, simulate
 
 SETTINGS = [
     "train.model={image_width: 48, image_height: 36, patch: 12, dim: 32, depth: 1, heads: 2, mlp_hidden: 32, fusion_hidden: 32, dropout: 0.0}",
@@ -31,13 +31,7 @@ SETTINGS = [
 def workspace(tmp_path_factory):
     out = tmp_path_factory.mktemp("model_stages")
     raw, calib = simulate(out / "campaign", trajectories=2, duration=1.5, novel=2, scenarios=("plain", "tissue"), seed=5, jobs=2)
-    ws = out / "ws"
-    ws.mkdir()
-    for f in ("stages.yaml", "params.yaml"):
-        shutil.copy(ROOT / f, ws / f)
-    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
-    shutil.copytree(calib, ws / "calib")
-    shutil.copytree(raw, ws / "data" / "raw")
+    ws = campaign_workspace(out / "ws", raw, calib)
     args = ["run", "evaluate", "-j", "2"]
     for s in SETTINGS:
         args += ["-S", s]

@@ -2,12 +2,11 @@
 rectify and everything downstream for the trajectories of that calibration set only, leaves
 ingest and sync alone, and gives a byte-identical split assignment."""
 
-import shutil
 from pathlib import Path
 
 import yaml
 
-from test_labels_common import ROOT, run_dvrkds, simulate
+from test_labels_common import campaign_workspace, run_dvrkds, simulate
 
 
 def _out_ids(ws: Path, stage: str) -> dict[str, tuple[int, int]]:
@@ -18,13 +17,7 @@ def _out_ids(ws: Path, stage: str) -> dict[str, tuple[int, int]]:
 
 def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstream(tmp_path):
     raw, calib = simulate(tmp_path / "campaign", trajectories=1, duration=1.5, novel=1, scenarios=("plain", "tissue"), seed=9, jobs=1)
-    ws = tmp_path / "ws"
-    ws.mkdir()
-    for f in ("stages.yaml", "params.yaml"):
-        shutil.copy(ROOT / f, ws / f)
-    shutil.copytree(ROOT / "pipeline", ws / "pipeline")
-    shutil.copytree(calib, ws / "calib")
-    shutil.copytree(raw, ws / "data" / "raw")
+    ws = campaign_workspace(tmp_path / "ws", raw, calib)
     run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
     before = {s: _out_ids(ws, s) for s in ("ingest", "sync", "rectify", "segment", "features", "labels")}

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -239,8 +240,11 @@ def test_train_settings_defaults():
     assert TrainSettings.from_params(None) == TrainSettings()
     assert d.model == ModelConfig() and d.loss == LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
     assert d.methods == METHODS and d.seeds == (0,)
-    assert d.pretrain == Phase(epochs=4, patience=2, freeze_k_epochs=1) and d.finetune == Phase(epochs=4, patience=2)
-    assert d.pretrain_samples == 2048 and d.pretrain_val_samples == 256 and d.fewshot_trajectories == 1
+    # the code's defaults are params.yaml's: a run without a train section trains what the README says
+    import yaml
+
+    from_file = TrainSettings.from_params(yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["train"])
+    assert from_file == d
 
 
 def test_train_settings_overrides_take_effect():

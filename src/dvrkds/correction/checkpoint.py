@@ -20,13 +20,8 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from dvrkds.correction.model import CorrectionNet, ModelConfig
+from dvrkds.dataset.io import write_json_atomic
 from dvrkds.errors import InputError
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _atomic_save(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str, str] | None = None) -> None:
@@ -40,7 +35,7 @@ def save_model(model: CorrectionNet, folder: Path | str, record: dict[str, Any] 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     _atomic_save(dict(model.state_dict()), folder / "model.safetensors", {"format": "dvrkds-correction"})
-    _atomic_write_text(folder / "config.json", json.dumps({"model": model.cfg.to_dict(), **(record or {})}, indent=2))
+    write_json_atomic(folder / "config.json", {"model": model.cfg.to_dict(), **(record or {})})
     return folder
 
 
@@ -86,7 +81,7 @@ def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.
         for name, value in state.items():
             tensors[f"opt.{idx}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
     _atomic_save(tensors, path.with_suffix(".safetensors"))
-    _atomic_write_text(path.with_suffix(".json"), json.dumps({"progress": progress, "param_groups": opt["param_groups"]}))
+    write_json_atomic(path.with_suffix(".json"), {"progress": progress, "param_groups": opt["param_groups"]})
 
 
 def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> tuple[dict, dict[str, Any]] | None:

@@ -169,11 +169,12 @@ def synthetic_pool(n: int, width: int, height: int, seed: int, batch_size: int, 
 
 def reshuffled(pool: list[FrameBatch], seed: int) -> Callable[[int], Iterator[FrameBatch]]:
     """epoch -> the pool's frames in a new random order (seeded by seed and epoch), same batch sizes."""
+    sizes = [len(b.theta_obs) for b in pool]
+    names = [f.name for f in dataclasses.fields(FrameBatch) if torch.is_tensor(getattr(pool[0], f.name))]
+    tensors = {k: torch.cat([getattr(b, k) for b in pool]) for k in names}  # once, not every epoch
+
     def epoch_batches(epoch: int) -> Iterator[FrameBatch]:
         rng = np.random.default_rng([seed, epoch])
-        sizes = [len(b.theta_obs) for b in pool]
-        cat = {f.name: getattr(pool[0], f.name) for f in dataclasses.fields(FrameBatch)}
-        tensors = {k: torch.cat([getattr(b, k) for b in pool]) for k, v in cat.items() if torch.is_tensor(v)}
         order = torch.as_tensor(rng.permutation(sum(sizes)))
         start = 0
         for size in sizes:
