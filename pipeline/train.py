@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from dvrkds.correction.data import load_frames
-from dvrkds.correction.distributed import process_group, world
+from dvrkds.correction.distributed import process_group, when_all_done, world
 from dvrkds.correction.recipes import TrainSettings, train_method
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
@@ -75,8 +75,11 @@ with process_group():
                 SETTINGS, "novel_fewshot", adapt, adapt, OUT, RESUME, base=base, log=log,
                 extra={"adapted_on": names[:n], "evaluate_on": names[n:]}).record
     ctx.progress(len(methods) + 1, len(methods) + 1, "done")
-    if world()[0] == 0:
+
+    def finish() -> None:
         (OUT / "summary.json").write_text(json.dumps(
             {m: {k: r[k] for k in ("best_validation_loss", "best_epoch", "seed", "seconds", "seeds")} for m, r in summary.items()},
             indent=2))
         shutil.rmtree(RESUME, ignore_errors=True)
+
+    when_all_done(finish)  # the other processes may still be saving their last resume state

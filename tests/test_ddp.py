@@ -34,3 +34,14 @@ def test_two_gloo_processes_stay_in_sync(tmp_path):
     torch.nn.init.normal_(init.fusion[-1].weight, std=0.01)
     flat = torch.cat([p.detach().reshape(-1) for p in init.parameters()])
     assert not torch.equal(flat, a["params"])
+
+
+def test_process_zero_cleans_up_only_after_every_process_is_done(tmp_path):
+    shared = tmp_path / "resume"
+    shared.mkdir()
+    worker = Path(__file__).with_name("ddp_cleanup_worker.py")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
+           f"--master_port={_free_port()}", str(worker), str(shared)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not shared.exists()

@@ -135,9 +135,13 @@ def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
         pretrain={"epochs": 2, "samples": 32, "val_samples": 16, "scenes": 2, "freeze_k_epochs": 1, "patience": 2},
         finetune={"epochs": 1, "patience": 1, "steps": 2})
     (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517"]
+    from test_ddp import _free_port
+
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+                "--master_port", str(_free_port())]
     r = subprocess.run(torchrun + ["pipeline/train.py"], cwd=ws, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    # the root cause is in the failing rank's traceback, which is followed by the launcher's report
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[:6000]
     model = load_model(ws / "data/models/finetuned")
     assert model.cfg.dim == 32
     curves = read_config(ws / "data/models/finetuned")["curves"]

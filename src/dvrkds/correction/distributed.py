@@ -5,6 +5,7 @@ DDP averages gradients so the replicas stay identical."""
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from contextlib import contextmanager
 
 import torch
@@ -36,6 +37,15 @@ def process_group():
         dist.barrier()  # every rank done before any tears down (a rank leaving early can abort the others)
     finally:
         dist.destroy_process_group()
+
+
+def when_all_done(action: Callable[[], None]) -> None:
+    """Run `action` on process 0 once every process has reached this call: for writing shared
+    results and removing files that the other processes may still be writing (their resume states)."""
+    if world()[2] > 1:
+        dist.barrier()
+    if world()[0] == 0:
+        action()
 
 
 def wrap(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
