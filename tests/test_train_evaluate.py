@@ -531,3 +531,18 @@ def test_gradient_descent_stop_loss_and_first_frames(scene):
     alone = gradient_descent(frames.subset(first), True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
     assert np.allclose(alone.T, pred.T[first], atol=1e-7)
     assert (pred.iterations == 8).all() and (alone.iterations == 8).all()
+
+
+@pytest.mark.parametrize("equal_shares, expected", [(True, {0: [0, 2], 1: [1, 3]}), (False, {0: [0, 2, 4], 1: [1, 3]})])
+def test_training_shares_are_equal_across_processes(monkeypatch, equal_shares, expected):
+    """5 batches on 2 processes: for training each process takes 2 (DDP's all-reduces must pair up),
+    for validation every batch is used once."""
+    from dvrkds.correction.recipes import this_rank
+
+    for rank in (0, 1):
+        monkeypatch.setenv("RANK", str(rank))
+        monkeypatch.setenv("WORLD_SIZE", "2")
+        assert list(this_rank(iter(range(5)), equal_shares=equal_shares)) == expected[rank]
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    monkeypatch.setenv("RANK", "0")
+    assert list(this_rank(iter(range(5)), equal_shares=True)) == [0, 1, 2, 3, 4]

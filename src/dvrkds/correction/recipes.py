@@ -188,12 +188,25 @@ def shard_batches(frames: FrameSet, cfg: ModelConfig, batch_size: int, seed: int
     return lambda epoch: frames.batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
 
 
-def this_rank(batches: Iterator[FrameBatch]) -> Iterator[FrameBatch]:
-    """This torchrun process's share of the batches (round robin; all of them in one process)."""
+def this_rank(batches: Iterator[FrameBatch], equal_shares: bool = False) -> Iterator[FrameBatch]:
+    """This torchrun process's share of the batches (round robin; all of them in one process).
+
+    equal_shares: drop the last incomplete round, so that every process takes the same number of
+    optimiser steps (DistributedDataParallel pairs each process's gradient all-reduce with the
+    others'; one extra step on one process would pair it with the next collective of another).
+    """
     rank, _, size = world()
-    for i, b in enumerate(batches):
-        if i % size == rank:
-            yield b
+    if size == 1:
+        yield from batches
+        return
+    round_: list[FrameBatch] = []
+    for b in batches:
+        round_.append(b)
+        if len(round_) == size:
+            yield round_[rank]
+            round_ = []
+    if round_ and not equal_shares and rank < len(round_):
+        yield round_[rank]
 
 
 # ---- training ------------------------------------------------------------------------------------
@@ -227,18 +240,18 @@ def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, 
 
         forward = DistributedDataParallel(model)
 
-    def shared(make: Callable[..., Iterator[FrameBatch]]) -> Callable[..., Iterator[FrameBatch]]:
-        return lambda *a: this_rank(make(*a))
+    def shared(make: Callable[..., Iterator[FrameBatch]], training: bool = False) -> Callable[..., Iterator[FrameBatch]]:
+        return lambda *a: this_rank(make(*a), equal_shares=training)
 
     if method == "finetuned":
         pool = synthetic_pool(settings.pretrain_samples, W, H, 1000 + seed, settings.batch_size, settings.pretrain_scenes)
         val_pool = synthetic_pool(settings.pretrain_val_samples, W, H, 2000 + seed, settings.batch_size, settings.pretrain_scenes)
-        r = fit(model, shared(reshuffled(pool, seed)), shared(lambda: iter(val_pool)), settings.fit_config(settings.pretrain, seed),
+        r = fit(model, shared(reshuffled(pool, seed), training=True), shared(lambda: iter(val_pool)), settings.fit_config(settings.pretrain, seed),
                 on_epoch=on_epoch("pretrain"), resume=stem("pretrain"), forward=forward)
         curves["pretrain"] = {"train": r.train_loss, "validation": r.val_loss}
     phase = settings.fewshot if method == "novel_fewshot" else settings.finetune
     name = "fewshot" if method == "novel_fewshot" else "finetune"
-    r = fit(model, shared(shard_batches(train, cfg, settings.batch_size, seed)),
+    r = fit(model, shared(shard_batches(train, cfg, settings.batch_size, seed), training=True),
             shared(lambda: val.batches(2 * settings.batch_size, W, H)), settings.fit_config(phase, seed),
             on_epoch=on_epoch(name), resume=stem(name), forward=forward)
     curves[name] = {"train": r.train_loss, "validation": r.val_loss}
