@@ -185,3 +185,25 @@ def test_edge_refinement_on_the_mask_box_equals_the_whole_image():
     boxed, full = seg._refine_edges(hsv, mask), seg._refine_edges_full(hsv, mask)
     assert (full != mask).sum() > 20  # the refinement does grow the edges here
     assert (boxed != full).sum() == 0
+
+
+@pytest.mark.parametrize("margin, equal", [(2, True), (0, False)])
+def test_canny_on_the_mask_box_equals_the_whole_image(margin, equal, monkeypatch):
+    """Shaft lines run Canny on the mask's box plus a margin: the edges must equal cv2.Canny of the
+    whole mask (a tool piece inside the image and one leaving it at the border); without the
+    margin they do not."""
+    import cv2
+    import numpy as np
+
+    from dvrkds.vision import lines
+
+    monkeypatch.setattr(lines, "CANNY_MARGIN", margin)
+    masks = []
+    for (a, b), width in ((((300, 200), (420, 260)), 14), (((0, 400), (250, 180)), 30)):
+        m = np.zeros((480, 640), np.uint8)
+        cv2.line(m, a, b, 255, width)
+        cv2.circle(m, b, width, 255, -1)
+        masks.append(m)
+    same = [np.array_equal(lines._canny_near_mask(m, 50, 150), cv2.Canny(m, 50, 150)) for m in masks]
+    assert all(same) if equal else not all(same)
+    assert lines._canny_near_mask(np.zeros((48, 64), np.uint8), 50, 150).max() == 0

@@ -66,7 +66,7 @@ def _read_parquet(path: Path, columns: list[str]) -> pa.Table:
     if not path.is_file():
         raise InputError(f"{path}: file not found; run the stage that writes it")
     try:
-        table = pq.read_table(path)
+        table = pq.ParquetFile(path).read()  # (pq.read_table goes through pyarrow.dataset, which imports pandas)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is one line
         raise InputError(f"{path}: not a readable Parquet file ({str(exc).splitlines()[0]})") from None
     missing = [c for c in columns if c not in table.column_names]

@@ -122,9 +122,31 @@ def _same_branch(theta: float, rho: float, ref_theta: float) -> tuple[float, flo
     return theta, rho
 
 
+#: margin (px) kept around the mask's box for Canny: its 3x3 Sobel and non-maximum suppression look
+#: one pixel further, so from two px on the edges equal those of the whole image
+CANNY_MARGIN = 2
+
+
+def _canny_near_mask(mask: np.ndarray, low: float, high: float) -> np.ndarray:
+    """cv2.Canny of the whole mask, computed on its bounding box (plus CANNY_MARGIN) only: the edges
+    of a binary mask lie on its boundary, and the rest of the image is blank."""
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return np.zeros_like(mask)
+    x, y, w, h = cv2.boundingRect(pts)
+    H, W = mask.shape
+    m = CANNY_MARGIN
+    x0, y0, x1, y1 = max(0, x - m), max(0, y - m), min(W, x + w + m), min(H, y + h + m)
+    if (x1 - x0) * (y1 - y0) > 0.8 * W * H:
+        return cv2.Canny(mask, low, high)
+    edges = np.zeros_like(mask)
+    edges[y0:y1, x0:x1] = cv2.Canny(np.ascontiguousarray(mask[y0:y1, x0:x1]), low, high)
+    return edges
+
+
 def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
-    edges = cv2.Canny(mask, canny_low, canny_high)
+    edges = _canny_near_mask(mask, canny_low, canny_high)
     found = cv2.HoughLines(edges, 1, math.pi / 180, int(hough_threshold))
     if found is None:
         return None
