@@ -1,4 +1,4 @@
-"""Stage rectify: rectified stereo images and P_left / P_right -> data/work/rectify/<trajectory>/
+"""Stage rectify: rectified stereo images and P_left / P_right -> rectify/<trajectory>/ (under data/work)
 (see dvrkds.rectification)."""
 
 from dvrkds.rectification import rectify_trajectory

@@ -3,7 +3,7 @@ Face naming, meta/info.json and meta/stats.json; see dvrkds.dataset.writer)."""
 
 import json
 
-from dvrkds.dataset.io import calibration_dir, read_manifest, read_split
+from dvrkds.dataset.io import SPLIT_FILE, WORK_DIR, calibration_dir, read_manifest, read_split
 from dvrkds.dataset.writer import TrajectorySource, write_shards
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
@@ -11,16 +11,16 @@ from dvrkds.stages.context import StageContext
 ctx = StageContext.from_env()
 TARGET_MB = float(ctx.param("shards.target_mb", 256))
 IMAGES = bool(ctx.param("shards.include_images", False))
-work = ctx.root / "data/work"
+work = ctx.root / WORK_DIR
 
-split = read_split(work / "split.yaml")
+split = read_split(ctx.root / SPLIT_FILE)
 sources, cameras = [], {}
 for rec in read_manifest(ctx.root / "data/raw/manifest.yaml"):
     name = str(rec.get("trajectory"))
     try:
         calib_set = calibration_dir(ctx.root, rec).name
         if name not in split:
-            raise InputError(f"data/work/split.yaml: trajectory {name} has no split; re-run the split stage")
+            raise InputError(f"{SPLIT_FILE}: trajectory {name} has no split; re-run the split stage")
     except InputError as exc:  # a bad trajectory is left out, named; the others are written
         print(f"shards: trajectory {name} left out: {exc}", flush=True)
         continue

@@ -11,6 +11,11 @@ import yaml
 
 from dvrkds.errors import InputError
 
+#: the stages' intermediate results, one folder per stage (relative to the workspace root)
+WORK_DIR = Path("data") / "work"
+#: the split stage's output, as stages.yaml declares it
+SPLIT_FILE = (WORK_DIR / "split.yaml").as_posix()
+
 
 def read_manifest(path: Path) -> list[dict]:
     """data/raw/manifest.yaml -> its trajectory records (a list, or {trajectories: [...]})."""
@@ -29,7 +34,7 @@ def read_manifest(path: Path) -> list[dict]:
 
 
 def read_split(path: Path) -> dict[str, str]:
-    """data/work/split.yaml -> {trajectory: split}."""
+    """The split stage's SPLIT_FILE -> {trajectory: split}."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: file not found; run the split stage")

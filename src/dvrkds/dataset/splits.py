@@ -118,7 +118,7 @@ def assign_splits(records: list[dict], seed: int = 0, ratios=(0.7, 0.1, 0.2),
 
 
 def split_document(assignment: dict[str, str], seed: int, ratios) -> dict:
-    """What data/work/split.yaml holds: the rule's inputs, the lists per split and the map."""
+    """What the split stage's split.yaml holds: the rule's inputs, the lists per split and the map."""
     lists = {s: sorted(n for n, v in assignment.items() if v == s) for s in SPLITS}
     return {"seed": int(seed), "ratios": [float(x) for x in ratios], "splits": lists,
             "trajectories": dict(sorted(assignment.items()))}

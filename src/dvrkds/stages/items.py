@@ -5,15 +5,15 @@ items only, and the engine keeps one hash record per item in stages.lock.
 stages:
   rectify:
     cmd: python pipeline/rectify.py
-    deps: [data/raw/manifest.yaml, data/work/sync, calib]
-    outs: [data/work/rectify]
+    deps: [data/raw/manifest.yaml, data/interim/sync, calib]
+    outs: [data/interim/rectify]
     meta:
       items:
-        manifest: data/raw/manifest.yaml   # or  dir: data/work/sync  (one item per entry)
+        manifest: data/raw/manifest.yaml   # or  dir: data/interim/sync  (one item per entry)
         key: trajectories                   # the list inside the manifest
         name: trajectory                    # the record field naming the item
-        deps: [data/work/sync/{item}, "calib/{calibration}/left.yaml"]
-        outs: [data/work/rectify/{item}]    # default: <each out>/{item}
+        deps: [data/interim/sync/{item}, "calib/{calibration}/left.yaml"]
+        outs: [data/interim/rectify/{item}]    # default: <each out>/{item}
 ```
 
 Templates are filled from `item` and the fields of the item's manifest record. An item is stale when it

@@ -58,7 +58,7 @@ class ItemSpec:
     name: str | None = None  # the field of a manifest record that names the item
     dir: str | None = None  # or: every entry of this directory is an item
     deps: tuple[str, ...] = ()  # templates, e.g. "data/raw/{item}", "calib/{calib_set}/left.yaml"
-    outs: tuple[str, ...] = ()  # templates, e.g. "data/work/rectify/{item}"
+    outs: tuple[str, ...] = ()  # templates, e.g. "data/interim/rectify/{item}"
 
 
 @dataclass
