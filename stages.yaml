@@ -88,6 +88,6 @@ stages:
   evaluate:
     desc: every method and the gradient-descent baseline on the test and novel splits -> tables, predictions, plots, speed
     cmd: python pipeline/evaluate.py
-    deps: [data/shards, data/models, pipeline/evaluate.py]
+    deps: [data/shards, data/models, data/work/rectify, pipeline/evaluate.py]   # rectify: the image under the Fig. 1 outlines
     params: [train, evaluate]
     outs: [data/reports]

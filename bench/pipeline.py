@@ -27,6 +27,12 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# runs its arguments as a child and reports that child's tree's peak RSS: RUSAGE_CHILDREN of this
+# script would also count the simulator run before
+PEAK_TAG = "bench-peak-rss-kib"
+PEAK_OF_CHILDREN = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+                    f"print('{PEAK_TAG}', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr); "
+                    "sys.exit(r.returncode)")
 
 
 def single_pass(bag: Path, calib_dir: Path) -> tuple[int, float]:
@@ -80,12 +86,13 @@ def main() -> None:
         pairs, ref_s = single_pass(bag, ws / "calib" / "seen")
         ref_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         t0 = time.perf_counter()
-        r = subprocess.run(cli + ["run", "shards", "-j", str(args.jobs)], cwd=ws, capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-c", PEAK_OF_CHILDREN] + cli + ["run", "shards", "-j", str(args.jobs)], cwd=ws,
+                           capture_output=True, text=True)
         run_s = time.perf_counter() - t0
         if r.returncode != 0:
             print(r.stdout[-3000:], r.stderr[-3000:])
             raise SystemExit(r.returncode)
-        run_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        run_rss = float(r.stderr.rsplit(PEAK_TAG, 1)[1].split()[0]) / 1024
         stage_times = [line.strip() for line in (r.stdout + r.stderr).splitlines() if line.strip().startswith("done ")]
         ref_fps, run_fps = pairs / ref_s, pairs / run_s
         print(f"stereo pairs: {pairs} ({pairs * 2} images)")

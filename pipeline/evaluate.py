@@ -22,6 +22,7 @@ from dvrkds.correction.checkpoint import load_model, read_config
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.recipes import TrainSettings
 from dvrkds.correction.training import predict
+from dvrkds.dataset.io import WORK_DIR
 from dvrkds.dataset.reader import ShardReader
 from dvrkds.errors import InputError
 from dvrkds.evaluation import plots, report, speed, tables
@@ -116,19 +117,16 @@ if "test" in frames_by_split:
     rows = np.flatnonzero(f.trajectory == first)
     warm, n_net, n_gd = int(SP.get("warmup", 100)), int(SP.get("frames", 1800)), int(SP.get("gd_frames", 1800))
 
-    def singles(n):
-        return [f.batch(rows[[i % len(rows)]], W, H) for i in range(warm + n)]
-
-    net_frames = singles(n_net)
+    singles = [f.batch(rows[[i % len(rows)]], W, H) for i in range(warm + max(n_net, n_gd))]  # batch-1 frames
+    net_frames, gd_frames = singles[:warm + n_net], singles[:warm + n_gd]
     for method in ("scratch_mono", "finetuned"):
         if method in models:
             ctx.progress(0, 1, f"speed {method}")
             speed_rows.append(speed.time_network(models[method], net_frames, warm, SETTINGS.sigma))
-    gd_frames = singles(n_gd)
     for stereo, ref in ((False, "scratch_mono"), (True, "finetuned")):
         if ref in configs:
             ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'}")
-            row, _ = speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS, GD_LR,
+            row = speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS, GD_LR,
                                                  SETTINGS.sigma)
             speed_rows.append(row)
     speed_head = ["Mode", "Method", "Time (ms)", "Iterations", "FPS"]
@@ -207,16 +205,16 @@ plots.error_densities({k: errors[k] for k in ("train", "validation", "test", "no
                       OUT / "plots" / "error_densities.png")
 if "test" in frames_by_split:  # paper Fig. 1: outlines over a rectified image
     f, p = frames_by_split["test"], preds_by_split["test"]
-    i = int(np.flatnonzero(f.trajectory == f.trajectories()[0])[len(f) // (2 * len(f.trajectories()))])
+    rows = np.flatnonzero(f.trajectory == f.trajectories()[0])
+    i = int(rows[len(rows) // 2])  # the middle frame of the first test trajectory
     cam = f.cameras[f.calib_set[i]]
     theta_obs = torch.as_tensor(f.theta_obs[i:i + 1], dtype=torch.float64)
-    img_path = ctx.root / "data" / "work" / "rectify" / f.trajectory[i] / "images.parquet"
+    img_path = ctx.root / WORK_DIR / "rectify" / f.trajectory[i] / "images.parquet"  # (a dep in stages.yaml)
     image = None
-    if img_path.is_file():
-        t = pq.read_table(img_path, columns=["pair_index", "image_left"])
-        where = np.flatnonzero(t.column("pair_index").to_numpy() == f.frame_index[i])
-        if len(where):
-            image = cv2.imdecode(np.frombuffer(t.column("image_left")[int(where[0])].as_py(), np.uint8), cv2.IMREAD_COLOR)
+    if img_path.is_file():  # that one image only
+        t = pq.read_table(img_path, columns=["image_left"], filters=[("pair_index", "==", int(f.frame_index[i]))])
+        if t.num_rows:
+            image = cv2.imdecode(np.frombuffer(t.column("image_left")[0].as_py(), np.uint8), cv2.IMREAD_COLOR)
     rows_of_traj = list(ShardReader(SHARDS, split="test", trajectory=f.trajectory[i]).iter_batches(4096, ["frame_index", "mask_left"]))
     png = next(b["mask_left"][k] for b in rows_of_traj for k in np.flatnonzero(b["frame_index"] == f.frame_index[i]))
     reference_mask = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)

@@ -11,6 +11,7 @@ process 0 writes the files.
 import hashlib
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -27,8 +28,18 @@ SETTINGS = TrainSettings.from_params(raw)
 torch.set_num_threads(int(raw.get("threads") or max(1, ctx.jobs)))
 SHARDS = ctx.root / "data/shards"
 OUT = ctx.out("data/models")
-key = hashlib.sha1(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()[:12]
-RESUME = ctx.root / "data/cache/train" / key
+
+
+def resume_key(params: dict, shards: Path) -> str:
+    """The resume state belongs to these train params and these shards (threads change neither)."""
+    h = hashlib.sha1(json.dumps({k: v for k, v in params.items() if k != "threads"}, sort_keys=True, default=str).encode())
+    for name in ("info.json", "stats.json"):
+        if (shards / "meta" / name).is_file():
+            h.update((shards / "meta" / name).read_bytes())
+    return h.hexdigest()[:12]
+
+
+RESUME = ctx.root / "data/cache/train" / resume_key(raw, SHARDS)
 W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
 
 
@@ -45,7 +56,7 @@ def frames_of(split):
                          f"simulate more, e.g. dvrkds simulate data/raw -n 2)") from None
 
 
-with process_group():
+with process_group(cpu=True):  # training runs on the CPU (see dvrkds.correction.training)
     train = frames_of("train")
     val = frames_of("validation")
     log(f"train: {len(train)} training frames ({len(train.trajectories())} trajectories), {len(val)} validation frames; "

@@ -197,7 +197,7 @@ def test_interrupted_and_resumed_training_equals_the_uninterrupted_run(scene, tm
     first = new_model()
     r_first = fit(first, train_batches, lambda: iter(val), cfg(2), resume=stem)
     assert calls == [0, 1]
-    assert stem.with_suffix(".safetensors").is_file() and stem.with_suffix(".json").is_file()
+    assert stem.with_suffix(".safetensors").is_file() and not stem.with_suffix(".json").exists()  # one atomic file
     assert np.allclose(r_first.train_loss, r_full.train_loss[:2], rtol=1e-5, atol=1e-7)
     assert np.allclose(r_first.val_loss, r_full.val_loss[:2], rtol=1e-5, atol=1e-7)
 
@@ -525,7 +525,10 @@ def test_gradient_descent_stop_loss_and_first_frames(scene):
     done = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5)
     assert not done.iterations.any()
     first = frames.frame_index == 0
-    assert np.allclose(done.T[first], frames.T_obs[first], atol=1e-6)
+    assert not first.all()
+    # every frame starts at its own theta_obs plus the previous frame's correction (zero here), not at
+    # the previous frame's estimate (which would carry the previous frame's joints)
+    assert np.allclose(done.T, frames.T_obs, atol=1e-6)
     # A first frame's estimate depends on its own frame only (not on the other rows).
     pred = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
     alone = gradient_descent(frames.subset(first), True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
@@ -546,3 +549,16 @@ def test_training_shares_are_equal_across_processes(monkeypatch, equal_shares, e
     monkeypatch.setenv("WORLD_SIZE", "1")
     monkeypatch.setenv("RANK", "0")
     assert list(this_rank(iter(range(5)), equal_shares=True)) == [0, 1, 2, 3, 4]
+
+
+def test_a_foreign_safetensors_file_is_not_taken_for_a_training_state(tmp_path):
+    from safetensors.torch import save_file
+
+    from dvrkds.correction.checkpoint import load_resume
+    from dvrkds.errors import InputError
+
+    save_file({"x": torch.zeros(2)}, str(tmp_path / "state.safetensors"))
+    model = CorrectionNet(ModelConfig(**TINY))
+    with pytest.raises(InputError, match="state.safetensors: not a dvrkds training state"):
+        load_resume(tmp_path / "state", model, torch.optim.Adam(model.parameters()))
+    assert load_resume(tmp_path / "absent", model, torch.optim.Adam(model.parameters())) is None

@@ -207,3 +207,32 @@ def test_canny_on_the_mask_box_equals_the_whole_image(margin, equal, monkeypatch
     same = [np.array_equal(lines._canny_near_mask(m, 50, 150), cv2.Canny(m, 50, 150)) for m in masks]
     assert all(same) if equal else not all(same)
     assert lines._canny_near_mask(np.zeros((48, 64), np.uint8), 50, 150).max() == 0
+
+
+@pytest.mark.parametrize("border_fraction", [0.0, 0.3])
+def test_hsv_second_otsu_split_ignores_the_black_rectification_border(border_fraction):
+    """A moderately saturated background filling most of the image, saturated rings and a grey
+    tool: the first Otsu split takes background and tool together, the second must split them on
+    their own pixels. The black border left by rectification (saturation 0) must not pull that
+    second threshold below the tool (it did: the tool vanished)."""
+    import cv2
+    import numpy as np
+
+    from dvrkds.vision.segmentation import HsvSegmenter
+
+    rng = np.random.default_rng(0)
+    H, W = 480, 640
+    hsv = np.zeros((H, W, 3), np.uint8)
+    hsv[..., 0], hsv[..., 2] = 100, 180
+    hsv[..., 1] = np.clip(rng.normal(75, 6, (H, W)), 0, 255)
+    border = int(W * border_fraction)
+    hsv[:, :border] = 0
+    for centre, radius in (((500, 100), 60), ((560, 380), 50)):
+        cv2.circle(hsv, centre, radius, (20, 230, 200), -1)
+    tool = np.zeros((H, W), np.uint8)
+    cv2.line(tool, (border + 20, 470), (400, 200), 255, 26)
+    n = int((tool > 0).sum())
+    hsv[tool > 0] = np.stack([np.full(n, 100), np.clip(rng.normal(50, 5, n), 0, 255), np.full(n, 120)], 1).astype(np.uint8)
+    mask = HsvSegmenter().segment(cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)) > 0
+    truth = tool > 0
+    assert (mask & truth).sum() / (mask | truth).sum() > 0.95

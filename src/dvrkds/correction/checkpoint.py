@@ -4,9 +4,9 @@ A model folder holds `model.safetensors` (the state dict) and `config.json` ({"m
 and whatever the trainer records: method, seed, best epoch, losses}). No pickle anywhere: a model
 file from someone else can be loaded safely.
 
-The training state (`resume.safetensors` + `resume.json`) is written after every epoch: model,
-best model and Adam's tensors in the safetensors file, counters and curves in the JSON, so a
-killed training continues at the next epoch with the same result it would have had.
+The training state (one `<stem>.safetensors`) is written after every epoch, atomically: model, best
+model and Adam's tensors, with the counters, curves and Adam's settings as JSON in the file's
+metadata, so a killed training continues at the next epoch with the same result it would have had.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from dvrkds.correction.model import CorrectionNet, ModelConfig
@@ -71,7 +72,8 @@ def load_model(folder: Path | str, device: str | torch.device = "cpu") -> Correc
 
 def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.Tensor],
                 optimizer: torch.optim.Optimizer, progress: dict[str, Any]) -> None:
-    """path.safetensors + path.json: everything `fit` needs to continue after the epoch just done."""
+    """path.safetensors: everything `fit` needs to continue after the epoch just done (one file,
+    replaced atomically, so tensors and counters always belong to the same epoch)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
@@ -80,19 +82,22 @@ def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.
     for idx, state in opt["state"].items():
         for name, value in state.items():
             tensors[f"opt.{idx}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
-    _atomic_save(tensors, path.with_suffix(".safetensors"))
-    write_json_atomic(path.with_suffix(".json"), {"progress": progress, "param_groups": opt["param_groups"]})
+    meta = json.dumps({"progress": progress, "param_groups": opt["param_groups"]})
+    _atomic_save(tensors, path.with_suffix(".safetensors"), {"format": "dvrkds-resume", "state": meta})
 
 
 def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> tuple[dict, dict[str, Any]] | None:
-    """Restore model and optimizer from `save_resume`'s files; (best_state, progress), or None when
-    there is no (complete) state to resume from."""
-    path = Path(path)
-    st, js = path.with_suffix(".safetensors"), path.with_suffix(".json")
-    if not (st.is_file() and js.is_file()):
+    """Restore model and optimizer from `save_resume`'s file; (best_state, progress), or None when
+    there is no state to resume from."""
+    st = Path(path).with_suffix(".safetensors")
+    if not st.is_file():
         return None
-    meta = json.loads(js.read_text(encoding="utf-8"))
-    tensors = load_file(str(st))
+    with safe_open(str(st), framework="pt") as fh:
+        header = fh.metadata() or {}
+        if "state" not in header:
+            raise InputError(f"{st}: not a dvrkds training state; delete it to start the training afresh")
+        meta = json.loads(header["state"])
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
     state: dict[int, dict[str, torch.Tensor]] = {}

@@ -18,13 +18,16 @@ def world() -> tuple[int, int, int]:
 
 
 @contextmanager
-def process_group():
-    """Initialise the default process group when launched by torchrun (nccl on CUDA, else gloo)."""
+def process_group(cpu: bool = False):
+    """Initialise the default process group when launched by torchrun (nccl on CUDA, else gloo);
+    yields this process's device. cpu: gloo and the CPU even where CUDA is present (for work whose
+    tensors stay on the CPU: nccl only reduces CUDA tensors)."""
     rank, local_rank, size = world()
+    use_cuda = torch.cuda.is_available() and not cpu
     if size == 1:
-        yield torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        yield torch.device("cuda" if use_cuda else "cpu")
         return
-    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    backend = "nccl" if use_cuda else "gloo"
     from datetime import timedelta
 
     # a generous timeout: a loaded 2-core machine can keep one rank waiting for a while

@@ -30,7 +30,7 @@ import torch
 
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.distributed import world
+from dvrkds.correction.distributed import world, wrap
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.training import FitConfig, FrameBatch, fit
@@ -228,17 +228,13 @@ def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, 
     def stem(phase: str) -> Path | None:
         if resume_dir is None:
             return None
-        rank = "" if world()[2] == 1 else f"-rank{world()[0]}"
-        return resume_dir / f"{method}-seed{seed}-{phase}{rank}"
+        return resume_dir / f"{method}-seed{seed}-{phase}"
 
     def on_epoch(phase: str):
         return lambda e, tr, va: log(f"{method} seed {seed} {phase} epoch {e + 1}: train loss {tr:.4f}, validation loss {va:.4f}")
 
-    forward = None
-    if world()[2] > 1:  # torchrun: DDP averages the gradients of the processes' shares
-        from torch.nn.parallel import DistributedDataParallel
-
-        forward = DistributedDataParallel(model)
+    # torchrun: DDP averages the gradients of the processes' shares
+    forward = wrap(model, torch.device("cpu")) if world()[2] > 1 else None
 
     def shared(make: Callable[..., Iterator[FrameBatch]], training: bool = False) -> Callable[..., Iterator[FrameBatch]]:
         return lambda *a: this_rank(make(*a), equal_shares=training)

@@ -4,6 +4,7 @@ A `FrameBatch` holds references at the model's image size for one calibration se
 `corrector_loss` renders the features of theta_obs (the network's "noisy" inputs), runs the
 network, renders theta_hat with gradients and returns the self-supervised loss: no ground truth
 is used. `fit` runs Adam with early stopping on the validation loss, k frozen for a first phase.
+Tensors stay on the CPU (several processes: torchrun with gloo, `dvrkds.correction.distributed`).
 """
 
 from __future__ import annotations
@@ -160,6 +161,12 @@ def _all_sum(values: list[float]) -> list[float]:
     return t.tolist()
 
 
+def _is_main_process() -> bool:
+    import torch.distributed as dist
+
+    return not (dist.is_available() and dist.is_initialized()) or dist.get_rank() == 0
+
+
 def evaluate_loss(model: CorrectionNet, batches: Iterable[FrameBatch], weights: LossWeights, sigma: float) -> float:
     """Mean per-sample loss over batches, in eval mode, without gradients (summed over torchrun
     processes when each holds a share of the batches)."""
@@ -183,7 +190,6 @@ def fit(
     optimizer: torch.optim.Optimizer | None = None,
     resume: "str | Path | None" = None,
     forward: torch.nn.Module | None = None,
-    on_step: Callable[[], None] | None = None,
 ) -> FitResult:
     """Adam (lr, weight decay) with early stopping on the validation loss; k frozen for the first
     `freeze_k_epochs` epochs. Returns the curves and the best model's state (also loaded).
@@ -191,10 +197,10 @@ def fit(
     Args:
         train_batches: epoch -> that epoch's (shuffled) training batches.
         resume: a file stem (`dvrkds.correction.checkpoint.save_resume`): the state is written
-            after every epoch and, when present at the start, training continues from it.
+            after every epoch (by process 0 under torchrun) and, when present at the start,
+            training continues from it (every process from the same file).
         forward: a DistributedDataParallel wrapper of `model` under torchrun (each process
             passing its share of the batches); the bare model otherwise.
-        on_step: called after every optimiser step (progress bars).
     """
     from dvrkds.correction.checkpoint import load_resume, save_resume
 
@@ -230,8 +236,6 @@ def fit(
             opt.step()
             total += float(loss.detach().sum())
             n += len(loss)
-            if on_step:
-                on_step()
         total, n = _all_sum([total, float(n)])
         train_curve.append(total / max(n, 1))
         val = evaluate_loss(model, val_batches(), cfg.weights, cfg.sigma)
@@ -244,7 +248,7 @@ def fit(
         else:
             stale += 1
         stop = stale >= cfg.patience
-        if resume is not None:
+        if resume is not None and _is_main_process():  # the replicas are identical: one state for all
             save_resume(Path(resume), model, best_state, opt, {
                 "epoch": epoch, "train_loss": train_curve, "val_loss": val_curve, "best_val": best_val,
                 "best_epoch": best_epoch, "stale": stale, "stopped": stop})

@@ -19,10 +19,10 @@ import pyarrow.parquet as pq
 import torch
 
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.gradient_descent import refine_pose
+from dvrkds.correction.gradient_descent import RefineResult, refine_pose
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.correction.training import predict
+from dvrkds.correction.training import FrameBatch, predict
 from dvrkds.evaluation.metrics import summarize, trajectory_metrics, with_reduction
 from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.render.tool_render import ToolRender
@@ -66,6 +66,19 @@ def network(model: CorrectionNet, frames: FrameSet, batch_size: int = 64, sigma:
     return from_theta(out, np.ones(len(frames), np.int64))
 
 
+def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: LossWeights, stop_loss: float,
+                 max_iterations: int, lr: float, sigma: float) -> RefineResult:
+    """The baseline's optimisation of one batch: Adam on the training loss over theta (B, 10) from
+    `start`, against the batch's references (left camera only when not stereo), each frame stopping
+    at `stop_loss` or `max_iterations` (constant lr)."""
+    C = 2 if stereo else 1
+    ref = ToolRender(b.masks[:, :C], b.keypoints[:, :C], b.lines[:, :C])
+    return refine_pose(start, ref, b.camera, ("left", "right")[:C], weights, iterations=max_iterations, lr=lr, sigma=sigma,
+                       stop_loss=stop_loss, cosine=False,
+                       keypoint_weights=None if b.keypoint_weights is None else b.keypoint_weights[:, :C],
+                       lines_valid=None if b.lines_valid is None else b.lines_valid[:, :C], feature_camera=b.feature_camera)
+
+
 def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, weights: LossWeights, stop_loss: float,
                      max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
                      progress: Callable[[int, int], None] | None = None) -> Prediction:
@@ -76,8 +89,6 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
     stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`. The
     trajectories advance in lockstep, one frame each per step, as one batch (each frame still
     stops on its own)."""
-    sides = ("left", "right") if stereo else ("left",)
-    C = len(sides)
     theta = np.empty((len(frames), 10))
     iters = np.zeros(len(frames), np.int64)
     done = 0
@@ -93,10 +104,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
             for k, j in enumerate(live):
                 if previous[j] is not None:
                     start[k] += previous[j]
-            ref = ToolRender(b.masks[:, :C], b.keypoints[:, :C], b.lines[:, :C])
-            r = refine_pose(start, ref, b.camera, sides, weights, iterations=max_iterations, lr=lr, sigma=sigma,
-                            stop_loss=stop_loss, cosine=False, keypoint_weights=b.keypoint_weights[:, :C],
-                            lines_valid=b.lines_valid[:, :C], feature_camera=b.feature_camera)
+            r = refine_batch(b, start, stereo, weights, stop_loss, max_iterations, lr, sigma)
             est = r.theta.detach().double()
             theta[rows] = est.numpy()
             iters[rows] = r.iterations.numpy()

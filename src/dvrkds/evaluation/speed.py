@@ -11,11 +11,10 @@ from dataclasses import dataclass
 
 import torch
 
-from dvrkds.correction.gradient_descent import refine_pose
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
 from dvrkds.correction.training import FrameBatch, predict
-from dvrkds.render.tool_render import ToolRender
+from dvrkds.evaluation.report import refine_batch
 
 
 @dataclass
@@ -53,27 +52,21 @@ def time_network(model: CorrectionNet, frames: list[FrameBatch], warmup: int = 1
 
 
 def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: float, weights: LossWeights,
-                          warmup: int = 100, max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0) -> tuple[SpeedRow, list[torch.Tensor]]:
+                          warmup: int = 100, max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0) -> SpeedRow:
     """Per-frame gradient descent warm-started from the previous frame's correction (theta_obs plus
     the previous theta_hat - theta_obs; the first frame from theta_obs), stopping at `stop_loss` or
-    `max_iterations`, as `dvrkds.evaluation.report.gradient_descent`. Returns the row and the estimates."""
-    sides = ("left", "right") if stereo else ("left",)
-    C = len(sides)
-    times, iters, out = [], [], []
+    `max_iterations`, as `dvrkds.evaluation.report.gradient_descent`."""
+    times, iters = [], []
     previous = None
     for i, f in enumerate(frames):
         start = f.theta_obs if previous is None else f.theta_obs + previous
-        ref = ToolRender(f.masks[:, :C], f.keypoints[:, :C], f.lines[:, :C])
         t0 = time.perf_counter()
-        r = refine_pose(start, ref, f.camera, sides, weights, iterations=max_iterations, lr=lr, sigma=sigma, stop_loss=stop_loss,
-                        cosine=False, keypoint_weights=None if f.keypoint_weights is None else f.keypoint_weights[:, :C],
-                        lines_valid=None if f.lines_valid is None else f.lines_valid[:, :C], feature_camera=f.feature_camera)
+        r = refine_batch(f, start, stereo, weights, stop_loss, max_iterations, lr, sigma)
         dt = time.perf_counter() - t0
-        out.append(r.theta.detach())
-        previous = out[-1] - f.theta_obs
+        previous = r.theta.detach() - f.theta_obs
         if i >= warmup:
             times.append(dt)
             iters.append(float(r.iterations[0]))
     ms = [t * 1000 for t in times]
     fps = [1.0 / t for t in times]
-    return SpeedRow("Stereo" if stereo else "Mono", "gradient descent", _stats(ms), _stats(iters), _stats(fps)), out
+    return SpeedRow("Stereo" if stereo else "Mono", "gradient descent", _stats(ms), _stats(iters), _stats(fps))

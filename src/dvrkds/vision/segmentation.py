@@ -55,8 +55,7 @@ class HsvSegmenter:
         if thr > self.sat_min and cv2.countNonZero(mask) > 0.5 * mask.size:
             # Otsu split the saturated occluders (rings, pegs) from a moderately saturated background
             # and took the background for the tool: split the low-saturation class again.
-            sat = hsv[..., 1]
-            low = sat[sat <= thr]
+            low = hsv[..., 1][mask > 0]  # the low class (without the black rectification border)
             otsu2, _ = cv2.threshold(low.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
             thr = int(np.clip(otsu2, self.sat_min, thr - 1))
             mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
