@@ -45,3 +45,22 @@ def test_process_zero_cleans_up_only_after_every_process_is_done(tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert not shared.exists()
+
+
+def test_resumed_training_under_torchrun_equals_the_uninterrupted_run(tmp_path):
+    """Two gloo processes: one resume state for both (written by process 0), and training resumed
+    from it equals the uninterrupted run on every process."""
+    import json
+
+    worker = Path(__file__).with_name("ddp_resume_worker.py")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
+           f"--master_port={_free_port()}", str(worker), str(tmp_path)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[:6000]
+    seen = [json.loads((tmp_path / f"rank{rank}.json").read_text()) for rank in (0, 1)]
+    assert seen[0]["files"] == seen[1]["files"] == ["state.safetensors"]
+    assert (seen[0]["saves"], seen[1]["saves"]) == (2, 0)  # epoch 1, then epoch 2 after resuming; process 0 only
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert torch.allclose(a["resumed"], a["uninterrupted"], atol=1e-6)
+    assert torch.equal(a["resumed"], b["resumed"]) and torch.equal(a["uninterrupted"], b["uninterrupted"])
