@@ -48,10 +48,14 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   weight_decay: 1.0e-4
   seeds: [0]            # one model per seed, the lowest validation loss kept
   threads: 2            # torch CPU threads
+  device: auto          # auto: CUDA when present (under torchrun, each process its own GPU), else the CPU | cpu | cuda
   methods: [scratch_mono, scratch, finetuned, ablation_no_masks, ablation_no_keypoints, ablation_no_edges, novel_fewshot]
   pretrain: {epochs: 4, samples: 2048, val_samples: 256, scenes: 16, freeze_k_epochs: 1, patience: 2}   # synthetic (finetuned only); scenes: randomly placed setups
-  finetune: {epochs: 4, patience: 2}       # on the train shards (every method)
+  finetune: {epochs: 4, patience: 2, replay: 0}   # on the train shards (every method); replay: synthetic batches per shard batch (finetuned)
   fewshot: {trajectories: 1, epochs: 3, patience: 2}   # novel_fewshot: on the first N novel trajectories
+  # the shard phases add a uniform +/- hand-eye offset to theta_obs of this share of the training frames
+  # (label-free: the references stay the images'), so the correction is read from the images; off: fraction 0
+  jitter: {translation_mm: [4, 14, 14], rotation_deg: 4, fraction: 0.5}
 evaluate:
   splits: [test, novel]
   batch_size: 64

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from dvrkds.correction.data import load_frames
-from dvrkds.correction.distributed import process_group, when_all_done, world
+from dvrkds.correction.distributed import process_group, training_device, when_all_done, world
 from dvrkds.correction.recipes import TrainSettings, train_method
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
@@ -56,10 +56,15 @@ def frames_of(split):
                          f"simulate more, e.g. dvrkds simulate data/raw -n 2)") from None
 
 
-with process_group(cpu=True):  # training runs on the CPU (see dvrkds.correction.training)
+try:
+    DEVICE = training_device(SETTINGS.device)
+except InputError as exc:
+    raise SystemExit(f"error: train: {exc}") from None
+
+with process_group(cpu=DEVICE.type == "cpu"):  # gloo for CPU training, nccl across GPUs
     train = frames_of("train")
     val = frames_of("validation")
-    log(f"train: {len(train)} training frames ({len(train.trajectories())} trajectories), {len(val)} validation frames; "
+    log(f"train: on {DEVICE.type}; {len(train)} training frames ({len(train.trajectories())} trajectories), {len(val)} validation frames; "
         f"methods {', '.join(SETTINGS.methods)}; seeds {list(SETTINGS.seeds)}")
     summary, trained = {}, {}
     methods = [m for m in SETTINGS.methods if m != "novel_fewshot"]

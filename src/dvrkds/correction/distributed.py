@@ -51,6 +51,22 @@ def when_all_done(action: Callable[[], None]) -> None:
         action()
 
 
+def training_device(setting: str = "auto") -> torch.device:
+    """The device this process trains on: params.yaml train.device, `auto` (this process's GPU
+    under torchrun, or the GPU, when CUDA is present; else the CPU), `cpu` or `cuda`."""
+    from dvrkds.errors import InputError
+
+    setting = str(setting).strip().lower()
+    if setting not in ("auto", "cpu", "cuda"):
+        raise InputError(f"params.yaml train.device: {setting!r} is not one of auto, cpu, cuda")
+    if setting == "cuda" and not torch.cuda.is_available():
+        raise InputError("params.yaml train.device: cuda, but this torch sees no CUDA device; "
+                         "set train.device to auto or cpu, or install a CUDA build of torch")
+    if setting == "cpu" or not torch.cuda.is_available():
+        return torch.device("cpu")
+    return torch.device("cuda", world()[1] % torch.cuda.device_count())
+
+
 def wrap(model: torch.nn.Module, device: torch.device) -> torch.nn.Module:
     """The model on its device, in DDP when there is more than one process."""
     model = model.to(device)

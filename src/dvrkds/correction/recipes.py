@@ -13,7 +13,10 @@ Methods (the names of the evaluation rows and of the model folders):
   evaluated on the other novel trajectories.
 
 Every method is trained once per seed; the model with the lowest validation loss is kept. No
-ground truth is used anywhere in training.
+ground truth is used anywhere in training. The shard phases (finetune, fewshot) can perturb theta_obs
+of some training frames (`train.jitter`, `dvrkds.correction.augment`), so that the correction has to
+be read from the images rather than learnt as the set-up's constant registration error. Training
+runs on `train.device` (CUDA when present by default).
 """
 
 from __future__ import annotations
@@ -28,12 +31,13 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
+from dvrkds.correction.augment import Jitter, jittered
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.distributed import world, wrap
+from dvrkds.correction.distributed import training_device, world, wrap
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet, ModelConfig
-from dvrkds.correction.training import FitConfig, FrameBatch, fit
+from dvrkds.correction.training import FitConfig, FitResult, FrameBatch, fit
 from dvrkds.errors import InputError
 
 METHODS = ("scratch_mono", "scratch", "finetuned", "ablation_no_masks", "ablation_no_keypoints", "ablation_no_edges",
@@ -56,6 +60,7 @@ class Phase:
     freeze_k_epochs: int = 0
     lr: float | None = None  # None: the common lr
     steps: int | None = None  # at most this many batches per epoch (None: all), for large campaigns
+    replay: float = 0.0  # finetune of `finetuned`: synthetic pretraining batches per shard batch (0: none)
 
 
 @dataclass
@@ -77,6 +82,9 @@ class TrainSettings:
     finetune: Phase = field(default_factory=lambda: Phase(epochs=4, patience=2))
     fewshot: Phase = field(default_factory=lambda: Phase(epochs=3, patience=2))
     fewshot_trajectories: int = 1
+    # on the shard phases (finetune, fewshot) of every method; the sampler's injected hand-eye spread
+    jitter: Jitter = field(default_factory=lambda: Jitter(translation_mm=(4.0, 14.0, 14.0), rotation_deg=4.0, fraction=0.5))
+    device: str = "auto"  # auto (CUDA when present) | cpu | cuda
 
     @classmethod
     def from_params(cls, p: dict[str, Any], where: str = "params.yaml train") -> "TrainSettings":
@@ -110,9 +118,10 @@ class TrainSettings:
         bad = [m for m in methods if m not in METHODS]
         if bad:
             raise InputError(f"{where}.methods: unknown {', '.join(bad)} (known: {', '.join(METHODS)})")
+        jitter = Jitter.from_dict(p.pop("jitter", None) or {}, d.jitter, f"{where}.jitter")
         seeds = p.pop("seeds", list(d.seeds))
         seeds = tuple(int(s) for s in (seeds if isinstance(seeds, (list, tuple)) else range(int(seeds))))
-        simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay") if k in p}
+        simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay", "device") if k in p}
         p.pop("threads", None)
         if p:
             raise InputError(f"{where}: unknown key(s) {', '.join(sorted(p))}")
@@ -122,7 +131,7 @@ class TrainSettings:
             bad_key = next(k for k, v in simple.items() if not _converts(type(getattr(d, k)), v))
             raise InputError(f"{where}.{bad_key}: {simple[bad_key]!r} is not a {type(getattr(d, bad_key)).__name__}") from None
         out = dataclasses.replace(d, model=model, loss=weights, seeds=seeds, methods=methods, pretrain=pre, finetune=fine,
-                                  fewshot=few, **typed)
+                                  fewshot=few, jitter=jitter, **typed)
         out.pretrain_samples = int(pre_extra.get("samples", d.pretrain_samples))
         out.pretrain_val_samples = int(pre_extra.get("val_samples", d.pretrain_val_samples))
         out.pretrain_scenes = int(pre_extra.get("scenes", d.pretrain_scenes))
@@ -188,6 +197,14 @@ def shard_batches(frames: FrameSet, cfg: ModelConfig, batch_size: int, seed: int
     return lambda epoch: frames.batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
 
 
+def shard_phase_batches(settings: "TrainSettings", phase: Phase, frames: FrameSet, cfg: ModelConfig, seed: int,
+                        pool: list[FrameBatch] = ()) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs jittered
+    (`settings.jitter`), synthetic batches of `pool` replayed (`phase.replay`)."""
+    shards = jittered(shard_batches(frames, cfg, settings.batch_size, seed), settings.jitter, seed)
+    return with_replay(shards, list(pool), phase.replay, seed)
+
+
 def this_rank(batches: Iterator[FrameBatch], equal_shares: bool = False) -> Iterator[FrameBatch]:
     """This torchrun process's share of the batches (round robin; all of them in one process).
 
@@ -217,11 +234,49 @@ class Trained:
     record: dict[str, Any]
 
 
+def pretrain(model: CorrectionNet, settings: TrainSettings, seed: int, on_epoch=None, resume: Path | None = None,
+             forward: torch.nn.Module | None = None) -> FitResult:
+    """Synthetic pretraining of `model` in place (the simulator's sampler on `pretrain_scenes`
+    random setups, k frozen for the first `pretrain.freeze_k_epochs` epochs)."""
+    W, H = model.cfg.image_width, model.cfg.image_height
+    pool = synthetic_pool(settings.pretrain_samples, W, H, 1000 + seed, settings.batch_size, settings.pretrain_scenes)
+    val_pool = synthetic_pool(settings.pretrain_val_samples, W, H, 2000 + seed, settings.batch_size, settings.pretrain_scenes)
+    r = fit(model, lambda e: this_rank(reshuffled(pool, seed)(e), equal_shares=True), lambda: this_rank(iter(val_pool)),
+            settings.fit_config(settings.pretrain, seed), on_epoch=on_epoch, resume=resume, forward=forward)
+    return r, pool
+
+
+def with_replay(shard: Callable[[int], Iterator[FrameBatch]], pool: list[FrameBatch], ratio: float,
+                seed: int) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the shard batches with synthetic pretraining batches interleaved, `ratio` of them per
+    shard batch (0.5: one every second shard batch), drawn in a new order every epoch. Rehearsing
+    the randomly placed set-ups keeps the fine-tuned network reading the correction from the images
+    instead of settling on the one set-up's registration error."""
+    if ratio <= 0 or not pool:
+        return shard
+
+    def epoch_batches(epoch: int) -> Iterator[FrameBatch]:
+        synthetic = reshuffled(pool, seed + 7919)(epoch)
+        owed = 0.0
+        for b in shard(epoch):
+            yield b
+            owed += ratio
+            while owed >= 1.0:
+                owed -= 1.0
+                nxt = next(synthetic, None)
+                if nxt is None:
+                    synthetic = reshuffled(pool, seed + 7919)(epoch + 100003)
+                    nxt = next(synthetic)
+                yield nxt
+    return epoch_batches
+
+
 def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, val: FrameSet, resume_dir: Path | None,
               base: CorrectionNet | None, log: Callable[[str], None]) -> tuple[CorrectionNet, dict[str, Any]]:
     torch.manual_seed(seed)
     cfg = dataclasses.replace(settings.model, **VARIANTS[method])
-    model = copy.deepcopy(base) if base is not None else CorrectionNet(cfg)
+    device = training_device(settings.device)
+    model = (copy.deepcopy(base) if base is not None else CorrectionNet(cfg)).to(device)
     curves: dict[str, dict[str, list[float]]] = {}
     W, H = cfg.image_width, cfg.image_height
 
@@ -234,20 +289,19 @@ def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, 
         return lambda e, tr, va: log(f"{method} seed {seed} {phase} epoch {e + 1}: train loss {tr:.4f}, validation loss {va:.4f}")
 
     # torchrun: DDP averages the gradients of the processes' shares
-    forward = wrap(model, torch.device("cpu")) if world()[2] > 1 else None
+    forward = wrap(model, device) if world()[2] > 1 else None
 
     def shared(make: Callable[..., Iterator[FrameBatch]], training: bool = False) -> Callable[..., Iterator[FrameBatch]]:
         return lambda *a: this_rank(make(*a), equal_shares=training)
 
+    pool: list[FrameBatch] = []
     if method == "finetuned":
-        pool = synthetic_pool(settings.pretrain_samples, W, H, 1000 + seed, settings.batch_size, settings.pretrain_scenes)
-        val_pool = synthetic_pool(settings.pretrain_val_samples, W, H, 2000 + seed, settings.batch_size, settings.pretrain_scenes)
-        r = fit(model, shared(reshuffled(pool, seed), training=True), shared(lambda: iter(val_pool)), settings.fit_config(settings.pretrain, seed),
-                on_epoch=on_epoch("pretrain"), resume=stem("pretrain"), forward=forward)
+        r, pool = pretrain(model, settings, seed, on_epoch=on_epoch("pretrain"), resume=stem("pretrain"), forward=forward)
         curves["pretrain"] = {"train": r.train_loss, "validation": r.val_loss}
     phase = settings.fewshot if method == "novel_fewshot" else settings.finetune
     name = "fewshot" if method == "novel_fewshot" else "finetune"
-    r = fit(model, shared(shard_batches(train, cfg, settings.batch_size, seed), training=True),
+    shard_train = shard_phase_batches(settings, phase, train, cfg, seed, pool)
+    r = fit(model, shared(shard_train, training=True),
             shared(lambda: val.batches(2 * settings.batch_size, W, H)), settings.fit_config(phase, seed),
             on_epoch=on_epoch(name), resume=stem(name), forward=forward)
     curves[name] = {"train": r.train_loss, "validation": r.val_loss}
@@ -270,7 +324,8 @@ def train_method(settings: TrainSettings, method: str, train: FrameSet, val: Fra
             best = (model, rec)
     model, rec = best
     record = {"method": method, **rec, "seeds": runs, "train_frames": len(train), "validation_frames": len(val),
-              "loss": dataclasses.asdict(settings.loss), "sigma": settings.sigma, **(extra or {})}
+              "loss": dataclasses.asdict(settings.loss), "sigma": settings.sigma, "jitter": settings.jitter.to_dict(),
+              **(extra or {})}
     if world()[0] == 0:
         save_model(model, out_dir / method, record)
     return Trained(model, record)

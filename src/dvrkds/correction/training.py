@@ -4,7 +4,8 @@ A `FrameBatch` holds references at the model's image size for one calibration se
 `corrector_loss` renders the features of theta_obs (the network's "noisy" inputs), runs the
 network, renders theta_hat with gradients and returns the self-supervised loss: no ground truth
 is used. `fit` runs Adam with early stopping on the validation loss, k frozen for a first phase.
-Tensors stay on the CPU (several processes: torchrun with gloo, `dvrkds.correction.distributed`).
+The batches go to the model's device, the CPU or a GPU (several processes: torchrun,
+`dvrkds.correction.distributed`).
 """
 
 from __future__ import annotations
@@ -156,7 +157,8 @@ def _all_sum(values: list[float]) -> list[float]:
 
     if not (dist.is_available() and dist.is_initialized()):
         return values
-    t = torch.tensor(values, dtype=torch.float64)
+    device = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
+    t = torch.tensor(values, dtype=torch.float64, device=device)
     dist.all_reduce(t)
     return t.tolist()
 
@@ -167,14 +169,19 @@ def _is_main_process() -> bool:
     return not (dist.is_available() and dist.is_initialized()) or dist.get_rank() == 0
 
 
+def _device_of(model: torch.nn.Module) -> torch.device:
+    return next(model.parameters()).device
+
+
 def evaluate_loss(model: CorrectionNet, batches: Iterable[FrameBatch], weights: LossWeights, sigma: float) -> float:
     """Mean per-sample loss over batches, in eval mode, without gradients (summed over torchrun
     processes when each holds a share of the batches)."""
     model.eval()
+    device = _device_of(model)
     total, n = 0.0, 0
     with torch.no_grad():
         for b in batches:
-            loss, _ = corrector_loss(model, b, weights, sigma)
+            loss, _ = corrector_loss(model, b.to(device), weights, sigma)
             total += float(loss.sum())
             n += len(loss)
     total, n = _all_sum([total, float(n)])
@@ -207,6 +214,7 @@ def fit(
     t0 = time.perf_counter()
     opt = optimizer or torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     net = _Forward(model, forward if forward is not None else model)
+    device = _device_of(model)
     best_val, best_epoch, best_state = math.inf, -1, {k: v.detach().clone() for k, v in model.state_dict().items()}
     train_curve: list[float] = []
     val_curve: list[float] = []
@@ -228,7 +236,7 @@ def fit(
         for step, batch in enumerate(train_batches(epoch)):
             if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
                 break
-            loss, _ = corrector_loss(net, batch, cfg.weights, cfg.sigma)
+            loss, _ = corrector_loss(net, batch.to(device), cfg.weights, cfg.sigma)
             opt.zero_grad()
             loss.mean().backward()
             if frozen:

@@ -1,0 +1,128 @@
+"""The theta_obs jitter of the shard fine-tune: bounds, the share of frames, determinism per epoch
+(a resumed run and every torchrun process draw the same offsets), what it leaves alone, and its
+params.yaml settings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dvrkds.camera.model import StereoCamera
+from dvrkds.correction.augment import Jitter, hand_eye_offsets, jittered
+from dvrkds.correction.recipes import TrainSettings
+from dvrkds.correction.training import FrameBatch
+from dvrkds.errors import InputError
+
+JITTER = Jitter(translation_mm=(4.0, 14.0, 10.0), rotation_deg=3.0, fraction=0.5)
+
+
+def test_offsets_stay_in_bounds_on_the_hand_eye_part_of_about_the_given_share():
+    off = hand_eye_offsets(4000, JITTER, np.random.default_rng(0))
+    assert off.shape == (4000, 10)
+    assert np.all(off[:, 6:] == 0)  # joints and jaw untouched
+    bounds = np.array([4e-3, 14e-3, 10e-3] + [math.radians(3.0)] * 3)
+    assert np.all(np.abs(off[:, :6]) <= bounds + 1e-15)
+    moved = np.any(off != 0, axis=1)
+    assert 0.45 < moved.mean() < 0.55
+    # uniform on +/- bound: the moved rows reach near both ends of every axis
+    assert np.all(off[moved, :6].max(0) > 0.95 * bounds) and np.all(off[moved, :6].min(0) < -0.95 * bounds)
+    assert not np.any(hand_eye_offsets(100, Jitter(JITTER.translation_mm, 3.0, fraction=0.0), np.random.default_rng(0)))
+
+
+def _batches(n_batches: int = 3, size: int = 5):
+    cam = StereoCamera(64, 48, 60.0, 60.0, 32.0, 24.0, 0.005)
+    g = torch.Generator().manual_seed(1)
+    made = [FrameBatch(torch.rand(size, 2, 48, 64, generator=g), torch.rand(size, 2, 6, 2, generator=g),
+                       torch.rand(size, 2, 2, 2, generator=g), torch.randn(size, 10, generator=g), cam)
+            for _ in range(n_batches)]
+    return lambda epoch: iter(made), made
+
+
+def test_jittered_batches_move_theta_obs_only_and_repeat_per_epoch():
+    make, made = _batches()
+    aug = jittered(make, JITTER, seed=3)
+    first, again, other = list(aug(0)), list(aug(0)), list(aug(1))
+    for b, orig, b2, b_other in zip(first, made, again, other):
+        assert b.masks is orig.masks and b.keypoints is orig.keypoints and b.lines is orig.lines
+        assert torch.equal(b.theta_obs, b2.theta_obs)  # same seed and epoch: same offsets
+        d = (b.theta_obs - orig.theta_obs).numpy()
+        assert np.allclose(d[:, 6:], 0)
+        assert np.all(np.abs(d[:, :3]) <= np.array([4e-3, 14e-3, 10e-3]) + 1e-6)
+    assert any(not torch.equal(a.theta_obs, o.theta_obs) for a, o in zip(first, other))  # a new draw each epoch
+    assert any(not torch.equal(a.theta_obs, o.theta_obs) for a, o in zip(first, made))
+    assert not any(torch.equal(a.theta_obs, b.theta_obs) for a, b in zip(list(jittered(make, JITTER, seed=4)(0)), first))
+
+
+def test_no_jitter_is_the_identity():
+    make, _ = _batches()
+    assert jittered(make, Jitter(), seed=0) is make
+    assert jittered(make, Jitter((1.0, 1.0, 1.0), 1.0, fraction=0.0), seed=0) is make
+
+
+def test_jitter_settings_from_params():
+    s = TrainSettings.from_params({"jitter": {"translation_mm": [1, 2, 3], "rotation_deg": 2, "fraction": 0.25}})
+    assert s.jitter == Jitter((1.0, 2.0, 3.0), 2.0, 0.25)
+    d = TrainSettings().jitter
+    assert d.active  # on by default, with the synthetic sampler's hand-eye spread
+    assert TrainSettings.from_params({"jitter": {"fraction": 0.3}}).jitter == Jitter(d.translation_mm, d.rotation_deg, 0.3)
+    assert not TrainSettings.from_params({"jitter": {"fraction": 0}}).jitter.active
+
+
+@pytest.mark.parametrize("bad, words", [
+    ({"translation": [1, 2, 3]}, ["train.jitter", "translation"]),
+    ({"translation_mm": [1, 2]}, ["train.jitter", "three"]),
+    ({"translation_mm": [1, -2, 3]}, ["train.jitter", ">= 0"]),
+    ({"fraction": 1.5}, ["train.jitter", "fraction"]),
+    ({"rotation_deg": "lots"}, ["train.jitter", "rotation_deg"]),
+])
+def test_bad_jitter_settings_name_the_key(bad, words):
+    with pytest.raises(InputError) as e:
+        TrainSettings.from_params({"jitter": bad})
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+# ---- the training device (params.yaml train.device) -------------------------------------------------
+
+def test_training_device_follows_the_setting_and_refuses_a_missing_gpu():
+    from dvrkds.correction.distributed import training_device
+
+    assert training_device("cpu") == torch.device("cpu")
+    assert training_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert TrainSettings.from_params({"device": "cpu"}).device == "cpu"
+    with pytest.raises(InputError, match="train.device.*'gpu' is not one of auto, cpu, cuda"):
+        training_device("gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="train.device: cuda, but this torch sees no CUDA device"):
+            training_device("cuda")
+
+
+# ---- replaying synthetic pretraining batches in the shard fine-tune ---------------------------------
+
+def test_replay_interleaves_synthetic_batches_at_the_given_ratio():
+    from dvrkds.correction.recipes import with_replay
+
+    make, shard = _batches(n_batches=4, size=5)
+    _, synthetic = _batches(n_batches=3, size=5)
+    for b in synthetic:
+        b.theta_obs += 100.0  # tell them apart
+    is_synthetic = lambda b: bool((b.theta_obs > 50).all())  # noqa: E731
+    alternate = list(with_replay(make, synthetic, 1.0, seed=0)(0))
+    assert [is_synthetic(b) for b in alternate] == [False, True] * 4  # pool of 3 batches: drawn again when spent
+    half = list(with_replay(make, synthetic, 0.5, seed=0)(0))
+    assert [is_synthetic(b) for b in half] == [False, False, True, False, False, True]
+    # every synthetic frame comes from the pool, in a new order each epoch
+    pool_rows = {tuple(r.tolist()) for b in synthetic for r in b.theta_obs}
+    assert all(tuple(r.tolist()) in pool_rows for b in alternate if is_synthetic(b) for r in b.theta_obs)
+    e0 = torch.cat([b.theta_obs for b in alternate if is_synthetic(b)])
+    e1 = torch.cat([b.theta_obs for b in with_replay(make, synthetic, 1.0, seed=0)(1) if is_synthetic(b)])
+    assert not torch.equal(e0, e1)
+    assert torch.equal(e0, torch.cat([b.theta_obs for b in with_replay(make, synthetic, 1.0, seed=0)(0) if is_synthetic(b)]))
+    assert with_replay(make, synthetic, 0.0, seed=0) is make and with_replay(make, [], 1.0, seed=0) is make
+
+
+def test_replay_setting_from_params():
+    s = TrainSettings.from_params({"finetune": {"epochs": 2, "replay": 0.5}})
+    assert s.finetune.replay == 0.5 and TrainSettings().finetune.replay == 0.0
