@@ -8,7 +8,6 @@ Under torchrun every process trains on its share of the batches (DistributedData
 process 0 writes the files.
 """
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -18,7 +17,7 @@ import torch
 
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.distributed import process_group, training_device, when_all_done, world
-from dvrkds.correction.recipes import TrainSettings, train_method
+from dvrkds.correction.recipes import TrainSettings, resume_key, train_method
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
 
@@ -30,16 +29,7 @@ SHARDS = ctx.root / "data/shards"
 OUT = ctx.out("data/models")
 
 
-def resume_key(params: dict, shards: Path) -> str:
-    """The resume state belongs to these train params and these shards (threads change neither)."""
-    h = hashlib.sha1(json.dumps({k: v for k, v in params.items() if k != "threads"}, sort_keys=True, default=str).encode())
-    for name in ("info.json", "stats.json"):
-        if (shards / "meta" / name).is_file():
-            h.update((shards / "meta" / name).read_bytes())
-    return h.hexdigest()[:12]
-
-
-RESUME = ctx.root / "data/cache/train" / resume_key(raw, SHARDS)
+RESUME = ctx.root / "data/cache/train" / resume_key(SETTINGS, SHARDS)  # the effective settings and these shards
 W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
 
 

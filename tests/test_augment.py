@@ -72,11 +72,14 @@ def test_jitter_settings_from_params():
 
 
 @pytest.mark.parametrize("bad, words", [
-    ({"translation": [1, 2, 3]}, ["train.jitter", "translation"]),
-    ({"translation_mm": [1, 2]}, ["train.jitter", "three"]),
-    ({"translation_mm": [1, -2, 3]}, ["train.jitter", ">= 0"]),
-    ({"fraction": 1.5}, ["train.jitter", "fraction"]),
-    ({"rotation_deg": "lots"}, ["train.jitter", "rotation_deg"]),
+    ({"translation": [1, 2, 3]}, ["train.jitter: unknown key(s) translation"]),
+    ({"translation_mm": [1, 2]}, ["train.jitter: translation_mm needs three values", "got"]),
+    ({"translation_mm": [1, -2, 3]}, ["train.jitter: translation_mm needs three values >= 0"]),
+    ({"translation_mm": "123"}, ["train.jitter.translation_mm: expected a list of three numbers"]),
+    ({"fraction": 1.5}, ["fraction in [0, 1]"]),
+    ({"rotation_deg": "lots"}, ["train.jitter: translation_mm must be three numbers, rotation_deg and fraction numbers"]),
+    (False, ["train.jitter: expected a mapping", "set fraction: 0"]),
+    (5, ["train.jitter: expected a mapping"]),
 ])
 def test_bad_jitter_settings_name_the_key(bad, words):
     with pytest.raises(InputError) as e:
@@ -126,3 +129,56 @@ def test_replay_interleaves_synthetic_batches_at_the_given_ratio():
 def test_replay_setting_from_params():
     s = TrainSettings.from_params({"finetune": {"epochs": 2, "replay": 0.5}})
     assert s.finetune.replay == 0.5 and TrainSettings().finetune.replay == 0.0
+    for bad, words in (({"finetune": {"replay": "x"}}, "train.finetune.replay: expected a number >= 0"),
+                       ({"finetune": {"replay": -1}}, "train.finetune.replay: expected a number >= 0"),
+                       ({"pretrain": {"replay": 1}}, "train.pretrain.replay: replay applies to the finetune phase only"),
+                       ({"fewshot": {"replay": 1}}, "train.fewshot.replay: replay applies to the finetune phase only")):
+        with pytest.raises(InputError, match=words.replace(".", r"\.")):
+            TrainSettings.from_params(bad)
+
+
+def test_the_shard_phase_batches_carry_the_jitter_and_the_replay_of_the_settings():
+    """The wiring the train stage uses: shuffled shard frames, theta_obs jittered, synthetic batches replayed."""
+    from dvrkds.correction.data import FrameSet
+    from dvrkds.correction.model import ModelConfig
+    from dvrkds.correction.recipes import shard_phase_batches
+
+    n = 12
+    rng = np.random.default_rng(0)
+    cam = StereoCamera(64, 48, 60.0, 60.0, 32.0, 24.0, 0.005)
+    frames = FrameSet(trajectory=np.array(["a"] * n), scenario=np.array(["plain"] * n), calib_set=np.array(["seen"] * n),
+                      frame_index=np.arange(n), stamp_ns=np.arange(n), masks=np.zeros((n, 2, 48, 64), np.uint8),
+                      keypoints=rng.uniform(0, 60, (n, 2, 6, 2)).astype(np.float32), keypoint_conf=np.ones((n, 2, 6), np.float32),
+                      lines=np.zeros((n, 2, 2, 2), np.float32), lines_valid=np.ones((n, 2), bool),
+                      theta_obs=np.arange(n, dtype=np.float32)[:, None].repeat(10, 1), T_obs=np.tile(np.eye(4), (n, 1, 1)),
+                      T_gt=np.tile(np.eye(4), (n, 1, 1)), gt_valid=np.ones(n, bool), cameras={"seen": cam})
+    _, synthetic = _batches(n_batches=2, size=4)
+    for b in synthetic:
+        b.theta_obs += 100.0
+    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 1.0}, "finetune": {"replay": 1}})
+    cfg = ModelConfig(image_width=64, image_height=48)
+    out = list(shard_phase_batches(s, s.finetune, frames, cfg, seed=0, pool=synthetic)(0))
+    shard = [b for b in out if float(b.theta_obs.min()) < 50]
+    assert len(out) == 6 and len(shard) == 3  # 3 shard batches, each followed by a replayed one
+    rows = torch.cat([b.theta_obs for b in shard])
+    base = rows[:, 6:9].round()  # the joints are left alone: they still name the frame
+    assert sorted(base[:, 0].tolist()) == list(range(n))
+    d = (rows - base[:, :1]).numpy()
+    assert np.all(np.abs(d[:, :6]).max(0) > 0) and np.all(np.abs(d[:, :3]) <= np.array([4e-3, 14e-3, 14e-3]) + 1e-6)
+    plain = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0}})
+    rows0 = torch.cat([b.theta_obs for b in shard_phase_batches(plain, plain.finetune, frames, cfg, seed=0, pool=synthetic)(0)])
+    assert len(rows0) == n and torch.equal(rows0, rows0.round())  # no jitter, no replay
+
+
+def test_the_resume_key_follows_the_effective_settings_and_the_shards(tmp_path):
+    from dvrkds.correction.recipes import resume_key
+
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "info.json").write_text('{"a": 1}')
+    default = resume_key(TrainSettings.from_params({}), tmp_path)
+    assert resume_key(TrainSettings.from_params({"threads": 1}), tmp_path) == default  # threads change no result
+    assert resume_key(TrainSettings.from_params({"jitter": TrainSettings().jitter.to_dict()}), tmp_path) == default
+    assert resume_key(TrainSettings.from_params({"jitter": {"fraction": 0.25}}), tmp_path) != default
+    assert resume_key(TrainSettings.from_params({"finetune": {"epochs": 4, "patience": 2, "replay": 1}}), tmp_path) != default
+    (tmp_path / "meta" / "info.json").write_text('{"a": 2}')
+    assert resume_key(TrainSettings.from_params({}), tmp_path) != default

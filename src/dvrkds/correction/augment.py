@@ -37,10 +37,15 @@ class Jitter:
         from dvrkds.errors import InputError
 
         base = base or cls()
-        d = {**base.to_dict(), **dict(d or {})}
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: expected a mapping {{translation_mm, rotation_deg, fraction}}, got {d!r}; "
+                             f"to turn it off set fraction: 0")
         unknown = set(d) - {"translation_mm", "rotation_deg", "fraction"}
         if unknown:
             raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} (translation_mm, rotation_deg, fraction)")
+        d = {**base.to_dict(), **d}
+        if not isinstance(d["translation_mm"], (list, tuple)):
+            raise InputError(f"{where}.translation_mm: expected a list of three numbers (mm), got {d['translation_mm']!r}")
         try:
             t = tuple(float(x) for x in d["translation_mm"])
             out = cls(translation_mm=t, rotation_deg=float(d["rotation_deg"]), fraction=float(d["fraction"]))

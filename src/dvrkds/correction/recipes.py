@@ -111,6 +111,12 @@ class TrainSettings:
         pre, pre_extra = phase("pretrain", d.pretrain, ("samples", "val_samples", "scenes"))
         fine, _ = phase("finetune", d.finetune)
         few, few_extra = phase("fewshot", d.fewshot, ("trajectories",))
+        for name, ph in (("pretrain", pre), ("fewshot", few)):
+            if ph.replay != d.pretrain.replay:
+                raise InputError(f"{where}.{name}.replay: replay applies to the finetune phase only (train.finetune.replay)")
+        if not _converts(float, fine.replay) or isinstance(fine.replay, bool) or float(fine.replay) < 0:
+            raise InputError(f"{where}.finetune.replay: expected a number >= 0 (synthetic batches per shard batch), got {fine.replay!r}")
+        fine = dataclasses.replace(fine, replay=float(fine.replay))
         methods = p.pop("methods", d.methods)
         if not isinstance(methods, (list, tuple)):
             raise InputError(f"{where}.methods: expected a list of method names, got {methods!r}")
@@ -118,7 +124,8 @@ class TrainSettings:
         bad = [m for m in methods if m not in METHODS]
         if bad:
             raise InputError(f"{where}.methods: unknown {', '.join(bad)} (known: {', '.join(METHODS)})")
-        jitter = Jitter.from_dict(p.pop("jitter", None) or {}, d.jitter, f"{where}.jitter")
+        jitter = p.pop("jitter", None)
+        jitter = Jitter.from_dict({} if jitter is None else jitter, d.jitter, f"{where}.jitter")
         seeds = p.pop("seeds", list(d.seeds))
         seeds = tuple(int(s) for s in (seeds if isinstance(seeds, (list, tuple)) else range(int(seeds))))
         simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay", "device") if k in p}
@@ -142,6 +149,20 @@ class TrainSettings:
         return FitConfig(epochs=phase.epochs, lr=self.lr if phase.lr is None else phase.lr, weight_decay=self.weight_decay,
                          patience=phase.patience, freeze_k_epochs=phase.freeze_k_epochs, sigma=self.sigma,
                          weights=self.loss, seed=seed, max_steps_per_epoch=phase.steps)
+
+
+def resume_key(settings: TrainSettings, shards: Path) -> str:
+    """The name of the resume state of these settings (the effective ones: a params.yaml that omits
+    a key gets its default, so a changed default changes the key) on these shards (their
+    meta/info.json and meta/stats.json)."""
+    import hashlib
+    import json
+
+    h = hashlib.sha1(json.dumps(dataclasses.asdict(settings), sort_keys=True, default=str).encode())
+    for name in ("info.json", "stats.json"):
+        if (Path(shards) / "meta" / name).is_file():
+            h.update((Path(shards) / "meta" / name).read_bytes())
+    return h.hexdigest()[:12]
 
 
 def _converts(kind: type, value: Any) -> bool:
@@ -235,9 +256,10 @@ class Trained:
 
 
 def pretrain(model: CorrectionNet, settings: TrainSettings, seed: int, on_epoch=None, resume: Path | None = None,
-             forward: torch.nn.Module | None = None) -> FitResult:
+             forward: torch.nn.Module | None = None) -> tuple[FitResult, list[FrameBatch]]:
     """Synthetic pretraining of `model` in place (the simulator's sampler on `pretrain_scenes`
-    random setups, k frozen for the first `pretrain.freeze_k_epochs` epochs)."""
+    random setups, k frozen for the first `pretrain.freeze_k_epochs` epochs); returns the fit and
+    the synthetic training pool (for `finetune.replay`)."""
     W, H = model.cfg.image_width, model.cfg.image_height
     pool = synthetic_pool(settings.pretrain_samples, W, H, 1000 + seed, settings.batch_size, settings.pretrain_scenes)
     val_pool = synthetic_pool(settings.pretrain_val_samples, W, H, 2000 + seed, settings.batch_size, settings.pretrain_scenes)
@@ -251,21 +273,22 @@ def with_replay(shard: Callable[[int], Iterator[FrameBatch]], pool: list[FrameBa
     """epoch -> the shard batches with synthetic pretraining batches interleaved, `ratio` of them per
     shard batch (0.5: one every second shard batch), drawn in a new order every epoch. Rehearsing
     the randomly placed set-ups keeps the fine-tuned network reading the correction from the images
-    instead of settling on the one set-up's registration error."""
+    instead of settling on the one set-up's registration error. (A phase's `steps` cap counts the
+    replayed batches too.)"""
     if ratio <= 0 or not pool:
         return shard
+    order = reshuffled(pool, seed + 7919)
 
     def epoch_batches(epoch: int) -> Iterator[FrameBatch]:
-        synthetic = reshuffled(pool, seed + 7919)(epoch)
-        owed = 0.0
-        for b in shard(epoch):
+        passes = 0
+        synthetic = order(epoch * 1000)
+        for i, b in enumerate(shard(epoch)):
             yield b
-            owed += ratio
-            while owed >= 1.0:
-                owed -= 1.0
+            for _ in range(math.floor((i + 1) * ratio + 1e-9) - math.floor(i * ratio + 1e-9)):
                 nxt = next(synthetic, None)
-                if nxt is None:
-                    synthetic = reshuffled(pool, seed + 7919)(epoch + 100003)
+                if nxt is None:  # the pool is spent: another pass, in another order
+                    passes += 1
+                    synthetic = order(epoch * 1000 + passes)
                     nxt = next(synthetic)
                 yield nxt
     return epoch_batches
@@ -325,6 +348,7 @@ def train_method(settings: TrainSettings, method: str, train: FrameSet, val: Fra
     model, rec = best
     record = {"method": method, **rec, "seeds": runs, "train_frames": len(train), "validation_frames": len(val),
               "loss": dataclasses.asdict(settings.loss), "sigma": settings.sigma, "jitter": settings.jitter.to_dict(),
+              "finetune_replay": settings.finetune.replay, "device": str(next(model.parameters()).device),
               **(extra or {})}
     if world()[0] == 0:
         save_model(model, out_dir / method, record)
