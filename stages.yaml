@@ -6,77 +6,77 @@ stages:
     cmd: python pipeline/ingest.py
     deps: [data/raw/manifest.yaml, data/raw, pipeline/ingest.py]
     params: [ingest]
-    outs: [data/work/ingest]
+    outs: [data/interim/ingest]
     meta:
       items:
         manifest: data/raw/manifest.yaml
         deps: ["data/raw/{item}"]
-        outs: ["data/work/ingest/{item}"]
+        outs: ["data/interim/ingest/{item}"]
   sync:
     desc: stereo pairs at the camera rate, joints interpolated to the frame stamps
     cmd: python pipeline/sync.py
-    deps: [data/raw/manifest.yaml, data/work/ingest, pipeline/sync.py]
+    deps: [data/raw/manifest.yaml, data/interim/ingest, pipeline/sync.py]
     params: [sync]
-    outs: [data/work/sync]
+    outs: [data/interim/sync]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/work/ingest/{item}"]
-        outs: ["data/work/sync/{item}"]
+        deps: ["data/interim/ingest/{item}"]
+        outs: ["data/interim/sync/{item}"]
   rectify:
     desc: undistorted and rectified stereo images from calib/<set>/left.yaml and right.yaml
     cmd: python pipeline/rectify.py
-    deps: [data/raw/manifest.yaml, data/work/ingest, data/work/sync, calib, pipeline/rectify.py]
+    deps: [data/raw/manifest.yaml, data/interim/ingest, data/interim/sync, calib, pipeline/rectify.py]
     params: [rectify]
-    outs: [data/work/rectify]
+    outs: [data/interim/rectify]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/work/ingest/{item}", "data/work/sync/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
-        outs: ["data/work/rectify/{item}"]
+        deps: ["data/interim/ingest/{item}", "data/interim/sync/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
+        outs: ["data/interim/rectify/{item}"]
   segment:
     desc: tool masks per camera (classical HSV back-end by default)
     cmd: python pipeline/segment.py
-    deps: [data/raw/manifest.yaml, data/work/rectify, pipeline/segment.py]
+    deps: [data/raw/manifest.yaml, data/interim/rectify, pipeline/segment.py]
     params: [segment]
-    outs: [data/work/segment]
+    outs: [data/interim/segment]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/work/rectify/{item}"]
-        outs: ["data/work/segment/{item}"]
+        deps: ["data/interim/rectify/{item}"]
+        outs: ["data/interim/segment/{item}"]
   features:
     desc: shaft edge lines (Canny + Hough) and DeepLabCut keypoints in rectified coordinates
     cmd: python pipeline/features.py
-    deps: [data/raw/manifest.yaml, data/raw, data/work/sync, data/work/segment, calib, pipeline/features.py]
+    deps: [data/raw/manifest.yaml, data/raw, data/interim/sync, data/interim/segment, calib, pipeline/features.py]
     params: [features]
-    outs: [data/work/features]
+    outs: [data/interim/features]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/work/sync/{item}", "data/work/segment/{item}", "data/raw/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
-        outs: ["data/work/features/{item}"]
+        deps: ["data/interim/sync/{item}", "data/interim/segment/{item}", "data/raw/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
+        outs: ["data/interim/features/{item}"]
   labels:
     desc: Kalman/RTS-smoothed tracker ground truth and the noisy joint-based observation per frame
     cmd: python pipeline/labels.py
-    deps: [data/raw/manifest.yaml, data/work/ingest, data/work/sync, calib, pipeline/labels.py]
+    deps: [data/raw/manifest.yaml, data/interim/ingest, data/interim/sync, calib, pipeline/labels.py]
     params: [labels]
-    outs: [data/work/labels]
+    outs: [data/interim/labels]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/work/ingest/{item}", "data/work/sync/{item}", "calib/{calibration}/tracker.yaml", "calib/{calibration}/registration.yaml"]
-        outs: ["data/work/labels/{item}"]
+        deps: ["data/interim/ingest/{item}", "data/interim/sync/{item}", "calib/{calibration}/tracker.yaml", "calib/{calibration}/registration.yaml"]
+        outs: ["data/interim/labels/{item}"]
   split:
     desc: trajectories to train / validation / test (7:1:2 per scenario, stable) and novel
     cmd: python pipeline/split.py
     deps: [data/raw/manifest.yaml, pipeline/split.py]
     params: [split]
-    outs: [data/work/split.yaml]
+    outs: [data/interim/split.yaml]
   shards:
     desc: Parquet shards (Hugging Face naming) with meta/info.json and meta/stats.json
     cmd: python pipeline/shards.py
-    deps: [data/raw/manifest.yaml, data/work/sync, data/work/rectify, data/work/segment, data/work/features, data/work/labels, data/work/split.yaml, calib, pipeline/shards.py]
+    deps: [data/raw/manifest.yaml, data/interim/sync, data/interim/rectify, data/interim/segment, data/interim/features, data/interim/labels, data/interim/split.yaml, calib, pipeline/shards.py]
     params: [shards]
     outs: [data/shards]
   train:
@@ -88,6 +88,6 @@ stages:
   evaluate:
     desc: every method and the gradient-descent baseline on the test and novel splits -> tables, predictions, plots, speed
     cmd: python pipeline/evaluate.py
-    deps: [data/shards, data/models, data/work/rectify, pipeline/evaluate.py]   # rectify: the image under the Fig. 1 outlines
+    deps: [data/shards, data/models, data/interim/rectify, pipeline/evaluate.py]   # rectify: the image under the Fig. 1 outlines
     params: [train, evaluate]
     outs: [data/reports]

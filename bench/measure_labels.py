@@ -51,7 +51,7 @@ def measure(ws: Path) -> int:
     print(f"{'trajectory':<20} {'frames':>6} {'gt_valid':>8}  {'t mm':>6} {'rot deg':>7} {'jaw deg':>7}   raw: {'t mm':>6} {'rot':>6} {'jaw':>6}")
     for rec in manifest:
         name = rec["trajectory"]
-        lab = pq.read_table(ws / "data" / "work" / "labels" / name / "labels.parquet").to_pydict()
+        lab = pq.read_table(ws / "data" / "interim" / "labels" / name / "labels.parquet").to_pydict()
         truth = pq.read_table(ws / "data/raw" / rec["truth"])
         t_stamp = truth.column("stamp_ns").to_numpy()
         pos = {int(s): i for i, s in enumerate(t_stamp)}
@@ -63,7 +63,7 @@ def measure(ws: Path) -> int:
         T = np.asarray(lab["T_cam_eef_gt"]).reshape(-1, 4, 4)
         e = errors(T[v], np.asarray(lab["jaw_gt"])[v], T_true[v], jaw_true[v])
         calib = TrackerCalibration.read(ws / "calib" / rec["calibration"] / "tracker.yaml")
-        tracker = pq.read_table(ws / "data" / "work" / "ingest" / name / "tracker.parquet")
+        tracker = pq.read_table(ws / "data" / "interim" / "ingest" / name / "tracker.parquet")
         raw = ground_truth(streams_from_table(tracker, calib), calib, stamps, smooth=False, max_dropout_s=params.max_dropout_s)
         er = errors(raw.T_cam_eef[v], raw.jaw[v], T_true[v], jaw_true[v])
         To = np.asarray(lab["T_cam_eef_obs"]).reshape(-1, 4, 4)

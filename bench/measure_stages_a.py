@@ -199,8 +199,8 @@ def main() -> None:
     for r in records:
         name = r["trajectory"]
         truth = pq.read_table(ws / "data/raw" / r["truth"]).to_pandas()
-        frames = pq.read_table(ws / "data" / "work" / "sync" / name / "frames.parquet").to_pandas()
-        qc = yaml.safe_load((ws / "data" / "work" / "sync" / name / "qc.json").read_text())
+        frames = pq.read_table(ws / "data" / "interim" / "sync" / name / "frames.parquet").to_pandas()
+        qc = yaml.safe_load((ws / "data" / "interim" / "sync" / name / "qc.json").read_text())
         both = truth[(truth.left_frame_index >= 0) & (truth.right_frame_index >= 0)]
         m = frames.merge(truth, on="stamp_ns", suffixes=("", "_t"))
         pairs_expected += len(both)
@@ -224,8 +224,8 @@ def main() -> None:
         yr = calib.rectify_points(true_cam.distort_points(kr[vis], "right"), "right")[:, 1]
         rows_truth += list(np.abs(yl - yr))
 
-        masks = pq.read_table(ws / "data" / "work" / "segment" / name / "masks.parquet").to_pandas()
-        feats = pq.read_table(ws / "data" / "work" / "features" / name / "features.parquet").to_pandas()
+        masks = pq.read_table(ws / "data" / "interim" / "segment" / name / "masks.parquet").to_pandas()
+        feats = pq.read_table(ws / "data" / "interim" / "features" / name / "features.parquet").to_pandas()
         mm = m.merge(masks, on="pair_index").merge(feats, on="pair_index")
         ious = []
         for _, row in mm.iterrows():
@@ -260,7 +260,7 @@ def main() -> None:
     # speed: the campaign above (short trajectories: start-up heavy), and one longer trajectory
     first = records[0]
     ref_s, ref_frames = reference_pass(ws / "data/raw" / first["bag"], ws / "calib" / first["calibration"])
-    total_frames = sum(len(pq.read_table(ws / "data" / "work" / "sync" / r["trajectory"] / "frames.parquet", columns=["pair_index"]))
+    total_frames = sum(len(pq.read_table(ws / "data" / "interim" / "sync" / r["trajectory"] / "frames.parquet", columns=["pair_index"]))
                        for r in records)
     pipe_s = sum(times.values())
     long = None
@@ -276,7 +276,7 @@ def main() -> None:
         (sp / "pipeline").symlink_to(MAIN / "pipeline")
         lt = {st: sh([dv, "run", st, "-j", str(args.jobs)], sp, env) for st in STAGES}
         rec = yaml.safe_load((sp / "data/raw/manifest.yaml").read_text())["trajectories"][0]
-        n_long = len(pq.read_table(sp / "data" / "work" / "sync" / rec["trajectory"] / "frames.parquet", columns=["pair_index"]))
+        n_long = len(pq.read_table(sp / "data" / "interim" / "sync" / rec["trajectory"] / "frames.parquet", columns=["pair_index"]))
         lref_s, lref_frames = reference_pass(sp / "data/raw" / rec["bag"], sp / "calib" / rec["calibration"])
         long = (lt, n_long, lref_s, lref_frames)
 

@@ -1,5 +1,5 @@
 """Stage features: shaft edge lines (Canny + Hough) and DeepLabCut keypoints in rectified pixels ->
-features/<trajectory>/ (under data/work) (see dvrkds.vision.stages)."""
+features/<trajectory>/ (under data/interim) (see dvrkds.vision.stages)."""
 
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext

@@ -1,4 +1,4 @@
-"""Stage ingest: each trajectory's bag -> ingest/<trajectory>/ (under data/work) (see dvrkds.ingest)."""
+"""Stage ingest: each trajectory's bag -> ingest/<trajectory>/ (under data/interim) (see dvrkds.ingest)."""
 
 
 from dvrkds.errors import InputError

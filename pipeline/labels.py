@@ -1,4 +1,4 @@
-"""Stage labels: tracker ground truth + joint observation per frame -> labels/<trajectory>/ (under data/work)
+"""Stage labels: tracker ground truth + joint observation per frame -> labels/<trajectory>/ (under data/interim)
 (labels.parquet, qc.json; see dvrkds.labels.trajectory)."""
 
 from dvrkds.dataset.io import WORK_DIR, calibration_dir

@@ -1,4 +1,4 @@
-"""Stage rectify: rectified stereo images and P_left / P_right -> rectify/<trajectory>/ (under data/work)
+"""Stage rectify: rectified stereo images and P_left / P_right -> rectify/<trajectory>/ (under data/interim)
 (see dvrkds.rectification)."""
 
 from dvrkds.rectification import rectify_trajectory

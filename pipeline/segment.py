@@ -1,4 +1,4 @@
-"""Stage segment: tool masks per camera -> segment/<trajectory>/ (under data/work) (see dvrkds.vision.stages)."""
+"""Stage segment: tool masks per camera -> segment/<trajectory>/ (under data/interim) (see dvrkds.vision.stages)."""
 
 from dvrkds.stages.context import StageContext
 from dvrkds.vision.parallel import inner_jobs, start_pool, stop_pool

@@ -1,4 +1,4 @@
-"""Stage split: data/raw/manifest.yaml -> split.yaml under data/work (see dvrkds.dataset.splits)."""
+"""Stage split: data/raw/manifest.yaml -> split.yaml under data/interim (see dvrkds.dataset.splits)."""
 
 from dvrkds.dataset.splits import assign_splits, check_ratios, split_document
 from dvrkds.dataset.io import SPLIT_FILE, read_manifest, write_yaml_atomic

@@ -1,4 +1,4 @@
-"""Stage sync: stereo pairs and joints at the frame stamps -> sync/<trajectory>/ (under data/work) (see dvrkds.sync)."""
+"""Stage sync: stereo pairs and joints at the frame stamps -> sync/<trajectory>/ (under data/interim) (see dvrkds.sync)."""
 
 from dvrkds.stages.context import StageContext
 from dvrkds.sync import sync_trajectory

@@ -95,7 +95,7 @@ def test_average_jaws_gives_wrist_frame_and_signed_jaw_angle():
 
 
 def _tables(ws, name):
-    return (ws / "data/work/ingest" / name / "tracker.parquet", ws / "data/work/sync" / name / "frames.parquet",
+    return (ws / "data/interim/ingest" / name / "tracker.parquet", ws / "data/interim/sync" / name / "frames.parquet",
             ws / "calib" / ("novel" if name.startswith("novel") else "seen"))
 
 
@@ -104,7 +104,7 @@ def test_labels_match_truth_and_observation():
     for name in ("plain_000", "novel_000"):
         tracker, frames, calib = _tables(ws, name)
         table, qc = make_labels(tracker, frames, calib / "tracker.yaml", calib / "registration.yaml")
-        stored = pq.read_table(ws / "data/work/labels" / name / "labels.parquet")
+        stored = pq.read_table(ws / "data/interim/labels" / name / "labels.parquet")
         assert stored.column_names == table.column_names and stored.num_rows == table.num_rows
         assert pa.types.is_fixed_size_list(stored.schema.field("T_cam_eef_gt").type)
         truth = pq.read_table(ws / "data/raw" / name / "truth.parquet")
@@ -189,7 +189,7 @@ def test_stage_bad_input_fails_that_trajectory_alone(tmp_path, what):
     # one line names the trajectory, the file / field / tool and what is wrong
     assert any("novel_000" in ln and all(e in ln for e in expect) for ln in out.splitlines()), out
     # the other trajectory is done and its labels are in place
-    assert (ws / "data/work/labels/plain_000/labels.parquet").is_file()
+    assert (ws / "data/interim/labels/plain_000/labels.parquet").is_file()
     assert "plain_000" not in run_dvrkds(ws, "status", "labels").stdout
 
 
@@ -202,5 +202,5 @@ def test_calibration_errors_are_one_line(tmp_path):
     with pytest.raises(InputError, match="labels.max_dropout_s"):
         LabelParams.from_params(lambda k, d: "soon" if k == "labels.max_dropout_s" else d)
     ws = engine_workspace()
-    qc = json.loads((ws / "data/work/labels/plain_000/qc.json").read_text())
+    qc = json.loads((ws / "data/interim/labels/plain_000/qc.json").read_text())
     assert qc["frames"] > 0 and set(qc["tracker_poses"]) == {"ecm", "jaw_1", "jaw_2"}

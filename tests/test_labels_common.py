@@ -199,8 +199,8 @@ def fixture_workspace() -> Path:
     manifest = yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"]
     for rec in manifest:
         name = rec["trajectory"]
-        upstream_from_truth(pq.read_table(ws / "data/raw" / rec["truth"]), ws / "data/work", name,
-                            ws / "calib" / rec["calibration"], pq.read_table(ws / "data/work/sync" / name / "frames.parquet"))
+        upstream_from_truth(pq.read_table(ws / "data/raw" / rec["truth"]), ws / "data/interim", name,
+                            ws / "calib" / rec["calibration"], pq.read_table(ws / "data/interim/sync" / name / "frames.parquet"))
     return ws
 
 

@@ -86,7 +86,7 @@ def test_bad_trajectories_fail_alone(run):
     ws, r = run
     out = r.stdout + r.stderr
     assert r.returncode == 1, out
-    work = ws / "data/work"
+    work = ws / "data/interim"
     for name in GOOD:
         for st in STAGES:
             assert (work / st / name).is_dir(), (st, name, out)
@@ -113,7 +113,7 @@ def test_bad_trajectories_fail_alone(run):
 
 def test_outputs_match_the_truth(run):
     ws, _ = run
-    work = ws / "data/work"
+    work = ws / "data/interim"
     for name in GOOD:
         truth = pq.read_table(ws / "data/raw" / name / "truth.parquet").to_pandas()
         ing = work / "ingest" / name
@@ -188,6 +188,6 @@ def test_one_trajectory_spread_over_the_frame_pool(run, tmp_path):
     r = _dvrkds("run", "features", "-j", 2, cwd=one, timeout=180)
     assert r.returncode == 0, r.stdout + r.stderr
     for stage, f in (("rectify", "images.parquet"), ("segment", "masks.parquet"), ("features", "features.parquet")):
-        a = pq.read_table(ws / "data/work" / stage / GOOD[0] / f)
-        b = pq.read_table(one / "data/work" / stage / GOOD[0] / f)
+        a = pq.read_table(ws / "data/interim" / stage / GOOD[0] / f)
+        b = pq.read_table(one / "data/interim" / stage / GOOD[0] / f)
         assert a.equals(b), stage

@@ -11,7 +11,7 @@ from test_labels_common import campaign_workspace, run_dvrkds, simulate
 
 def _out_ids(ws: Path, stage: str) -> dict[str, tuple[int, int]]:
     """{trajectory: (inode, mtime_ns)} of each per-item out folder of a stage."""
-    base = ws / "data" / "work" / stage
+    base = ws / "data" / "interim" / stage
     return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in sorted(base.iterdir()) if p.is_dir() and not p.name.startswith(".")}
 
 
@@ -21,7 +21,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
     run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
     before = {s: _out_ids(ws, s) for s in ("ingest", "sync", "rectify", "segment", "features", "labels")}
-    split_before = (ws / "data" / "work" / "split.yaml").read_bytes()
+    split_before = (ws / "data" / "interim" / "split.yaml").read_bytes()
     seen = {r["trajectory"] for r in yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"] if r["calibration"] == "seen"}
     assert seen == {"plain_000", "tissue_000"}
 
@@ -43,7 +43,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
                 assert after[stage][name] != before[stage][name], f"{stage}/{name} did not re-run"
             else:
                 assert after[stage][name] == before[stage][name], f"{stage}/{name} (novel) re-ran"
-    assert (ws / "data" / "work" / "split.yaml").read_bytes() == split_before
+    assert (ws / "data" / "interim" / "split.yaml").read_bytes() == split_before
     lines = [line for line in run_dvrkds(ws, "status", check=True).stdout.splitlines()
              if line.strip() and line.split()[0] not in ("train", "evaluate")]  # the model stages were not asked for
     assert lines and all("up to date" in line for line in lines), lines

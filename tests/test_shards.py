@@ -92,7 +92,7 @@ def test_plain_readers_open_the_shards():
 def test_packing_by_target_size(tmp_path):
     ws = shards_workspace()
     manifest = read_manifest(ws / "data/raw/manifest.yaml")
-    work = ws / "data/work"
+    work = ws / "data/interim"
     sources = []
     for k in range(3):  # the same trajectory three times in one split
         rec = manifest[0]
@@ -111,7 +111,7 @@ def test_packing_by_target_size(tmp_path):
 
 def test_missing_upstream_column_is_one_line(tmp_path):
     ws = shards_workspace()
-    work = ws / "data/work"
+    work = ws / "data/interim"
     feats = tmp_path / "features"
     feats.mkdir()
     t = pq.read_table(work / "features/plain_000/features.parquet").drop(["lines_left"])
@@ -127,7 +127,7 @@ def test_optional_images(tmp_path):
     import cv2
 
     ws = shards_workspace()
-    work = ws / "data/work"
+    work = ws / "data/interim"
     frames = pq.read_table(work / "sync/plain_000/frames.parquet")
     jpg = cv2.imencode(".jpg", np.full((48, 64, 3), 90, np.uint8))[1].tobytes()
     rect = tmp_path / "rectify"

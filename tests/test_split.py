@@ -76,7 +76,7 @@ def test_bad_records():
 
 def test_recalibration_leaves_split_alone(tmp_path):
     ws = copy_workspace(engine_workspace(), tmp_path / "ws")
-    before = yaml.safe_load((ws / "data/work/split.yaml").read_text())
+    before = yaml.safe_load((ws / "data/interim/split.yaml").read_text())
     assert before["trajectories"] == {"novel_000": "novel", "plain_000": "train"}
     left = ws / "calib/seen/left.yaml"
     left.write_text(left.read_text().replace("camera_name:", "# recalibrated\ncamera_name:", 1))
@@ -84,4 +84,4 @@ def test_recalibration_leaves_split_alone(tmp_path):
     assert status["split"] == "up to date" and status["labels"] == "up to date"  # left.yaml is not theirs
     r = run_dvrkds(ws, "run", "split", "--force")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert yaml.safe_load((ws / "data/work/split.yaml").read_text()) == before
+    assert yaml.safe_load((ws / "data/interim/split.yaml").read_text()) == before

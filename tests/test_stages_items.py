@@ -20,17 +20,17 @@ def _ws(tmp_path, n=4, bad=()):
         tmp_path,
         {
             "ingest": {
-                "cmd": cmd("items", *bad), "deps": ["data/raw"], "outs": ["data/work/ingest"],
+                "cmd": cmd("items", *bad), "deps": ["data/raw"], "outs": ["data/interim/ingest"],
                 "meta": {"items": {"manifest": "data/raw/manifest.yaml", "deps": ["data/raw/{item}"]}},
             },
             "rectify": {
-                "cmd": cmd("items"), "deps": ["data/raw/manifest.yaml", "data/work/ingest", "calib"], "params": ["rectify.alpha"],
-                "outs": ["data/work/rectify"],
+                "cmd": cmd("items"), "deps": ["data/raw/manifest.yaml", "data/interim/ingest", "calib"], "params": ["rectify.alpha"],
+                "outs": ["data/interim/rectify"],
                 "meta": {"items": {"manifest": "data/raw/manifest.yaml",
-                                   "deps": ["data/work/ingest/{item}", "calib/{calibration}/left.yaml"]}},
+                                   "deps": ["data/interim/ingest/{item}", "calib/{calibration}/left.yaml"]}},
             },
-            "summary": {  # not per item: sees every change below data/work/rectify
-                "cmd": cmd("cat", "data/summary.txt", "calib/seen/left.yaml"), "deps": ["data/work/rectify"],
+            "summary": {  # not per item: sees every change below data/interim/rectify
+                "cmd": cmd("cat", "data/summary.txt", "calib/seen/left.yaml"), "deps": ["data/interim/rectify"],
                 "outs": ["data/summary.txt"],
             },
         },
@@ -63,13 +63,13 @@ def _items_since(ws, n0):
 def test_items_incremental(tmp_path):
     ws = _ws(tmp_path)
     _run(ws, "-j", "2")
-    assert (ws / "data/work/rectify/t2/left.yaml").read_text() == "fx: 1\n"
-    assert (ws / "data/work/rectify/t3/left.yaml").read_text() == "fx: 9\n"
+    assert (ws / "data/interim/rectify/t2/left.yaml").read_text() == "fx: 1\n"
+    assert (ws / "data/interim/rectify/t3/left.yaml").read_text() == "fx: 9\n"
     lk = lock(ws)
     assert sorted(lk["rectify"]["items"]) == ["t0", "t1", "t2", "t3"]
     rec = lk["rectify"]["items"]["t0"]
-    assert set(rec["deps"]) == {"data/work/ingest/t0", "calib/seen/left.yaml"} and rec["record"]
-    assert rec["outs"]["data/work/rectify/t0"].endswith(".dir")
+    assert set(rec["deps"]) == {"data/interim/ingest/t0", "calib/seen/left.yaml"} and rec["record"]
+    assert rec["outs"]["data/interim/rectify/t0"].endswith(".dir")
 
     # Adding one bag to the campaign processes one trajectory.
     n0 = len(calls(ws))
@@ -87,12 +87,12 @@ def test_items_incremental(tmp_path):
     assert "rectify stale: 1 of 5 items stale: t3 (changed dep calib/unseen/left.yaml)" in _status(ws)
     _run(ws)
     assert _items_since(ws, n0) == {"rectify": ["t3"], "summary": []}
-    assert (ws / "data/work/rectify/t3/left.yaml").read_text() == "fx: 8\n"
+    assert (ws / "data/interim/rectify/t3/left.yaml").read_text() == "fx: 8\n"
 
     # A changed item dep, a deleted item out.
     n0 = len(calls(ws))
     (ws / "data/raw/t1/bag.db").write_text("bag 1 v2")
-    shutil.rmtree(ws / "data/work/rectify/t0")
+    shutil.rmtree(ws / "data/interim/rectify/t0")
     _run(ws)
     got = _items_since(ws, n0)
     assert got["ingest"] == ["t1"] and sorted(got["rectify"]) == ["t0", "t1"]
@@ -105,7 +105,7 @@ def test_items_incremental(tmp_path):
     # Removing an item from the manifest removes its outputs.
     _manifest(ws, {"t0": "seen", "t1": "seen", "t2": "seen", "t3": "unseen"})
     _run(ws)
-    assert not (ws / "data/work/rectify/t4").exists() and "t4" not in lock(ws)["rectify"]["items"]
+    assert not (ws / "data/interim/rectify/t4").exists() and "t4" not in lock(ws)["rectify"]["items"]
     assert all(line.endswith("up to date") for line in _status(ws).splitlines()), _status(ws)
 
 
@@ -113,7 +113,7 @@ def test_bad_item_fails_alone(tmp_path):
     ws = _ws(tmp_path, bad=("t1",))
     out = _run(ws, code=1)
     assert "FAILED ingest item t1: ValueError: cannot read t1" in out
-    assert (ws / "data/work/ingest/t0").is_dir() and not (ws / "data/work/ingest/t1").exists()
+    assert (ws / "data/interim/ingest/t0").is_dir() and not (ws / "data/interim/ingest/t1").exists()
     assert sorted(lock(ws)["ingest"]["items"]) == ["t0", "t2", "t3"]
     # The others went on downstream; the bad one stays stale and is the only one retried.
     assert sorted(lock(ws)["rectify"]["items"]) == ["t0", "t2", "t3"]

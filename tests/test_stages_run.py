@@ -18,12 +18,12 @@ def _two_stage(tmp_path):
     return make_ws(
         tmp_path,
         {
-            "ingest": {"cmd": cmd("cat", "data/work/a.txt", "data/raw/x.txt"), "deps": ["data/raw/x.txt"], "outs": ["data/work/a.txt"]},
+            "ingest": {"cmd": cmd("cat", "data/interim/a.txt", "data/raw/x.txt"), "deps": ["data/raw/x.txt"], "outs": ["data/interim/a.txt"]},
             "rectify": {
-                "cmd": cmd("cat", "data/work/b.txt", "data/work/a.txt", "calib/seen/left.yaml"),
-                "deps": ["data/work/a.txt", "calib/seen/left.yaml"],
+                "cmd": cmd("cat", "data/interim/b.txt", "data/interim/a.txt", "calib/seen/left.yaml"),
+                "deps": ["data/interim/a.txt", "calib/seen/left.yaml"],
                 "params": ["sync.rate_hz"],
-                "outs": ["data/work/b.txt"],
+                "outs": ["data/interim/b.txt"],
             },
         },
         {"sync": {"rate_hz": 30}, "train": {"epochs": 30}},
@@ -47,18 +47,18 @@ def test_run_then_up_to_date_and_lock_contents(tmp_path):
     ws = _two_stage(tmp_path)
     assert _status(ws) == {"ingest": "stale: never run", "rectify": "stale: never run"}
     _run(ws)
-    assert "fx: 1\n" in (ws / "data/work/b.txt").read_text()
+    assert "fx: 1\n" in (ws / "data/interim/b.txt").read_text()
     assert _status(ws) == {"ingest": "up to date", "rectify": "up to date"}
     lk = lock(ws)
     r = lk["rectify"]
-    assert r["cmd"] == cmd("cat", "data/work/b.txt", "data/work/a.txt", "calib/seen/left.yaml")
+    assert r["cmd"] == cmd("cat", "data/interim/b.txt", "data/interim/a.txt", "calib/seen/left.yaml")
     assert r["params"] == {"params.yaml": {"sync.rate_hz": 30}}
     deps = {d["path"]: d for d in r["deps"]}
     assert deps["calib/seen/left.yaml"]["md5"] == hashlib.md5(b"fx: 1\n").hexdigest()
     assert deps["calib/seen/left.yaml"]["size"] == 6 and deps["calib/seen/left.yaml"]["hash"] == "md5"
     assert [d["path"] for d in r["deps"]] == sorted(deps)  # sorted, diff-friendly
     out = r["outs"][0]
-    assert out["path"] == "data/work/b.txt" and out["md5"] == hashlib.md5((ws / "data/work/b.txt").read_bytes()).hexdigest()
+    assert out["path"] == "data/interim/b.txt" and out["md5"] == hashlib.md5((ws / "data/interim/b.txt").read_bytes()).hexdigest()
     text = (ws / "stages.lock").read_text()
     assert text.startswith("schema: '2.0'\nstages:\n  ingest:")
     # A second run is a no-op that runs nothing.
@@ -82,16 +82,16 @@ def test_staleness_causes(tmp_path):
     (ws / "params.yaml").write_text("sync: {rate_hz: 15}\ntrain: {epochs: 31}\n")
     assert _status(ws)["rectify"] == "up to date"
     # An out missing, then modified.
-    os.remove(ws / "data/work/b.txt")
-    assert _status(ws)["rectify"] == "stale: missing out data/work/b.txt"
+    os.remove(ws / "data/interim/b.txt")
+    assert _status(ws)["rectify"] == "stale: missing out data/interim/b.txt"
     _run(ws)
-    (ws / "data/work/b.txt").write_text("tampered")
-    assert _status(ws)["rectify"] == "stale: changed out data/work/b.txt"
+    (ws / "data/interim/b.txt").write_text("tampered")
+    assert _status(ws)["rectify"] == "stale: changed out data/interim/b.txt"
     _run(ws)
     # The cmd text.
     text = (ws / "stages.yaml").read_text().replace("calib/seen/left.yaml\n", "calib/seen/left.yaml  \n", 1)
     stages_yaml = (ws / "stages.yaml").read_text()
-    stages_yaml = stages_yaml.replace("cmd: " + cmd("cat", "data/work/a.txt"), "cmd: " + cmd("cat", "data/work/a.txt") + " ")
+    stages_yaml = stages_yaml.replace("cmd: " + cmd("cat", "data/interim/a.txt"), "cmd: " + cmd("cat", "data/interim/a.txt") + " ")
     (ws / "stages.yaml").write_text(stages_yaml.replace("data/raw/x.txt\n", "data/raw/x.txt data/raw/x.txt\n", 1))
     assert _status(ws)["ingest"] == "stale: changed cmd"
     # Upstream stale: the downstream stage is re-checked after it.
@@ -136,7 +136,7 @@ def test_dry_run_runs_nothing(tmp_path):
     res = cli(ws, "run", "--dry")
     assert res.exit_code == 0
     assert res.output.splitlines() == ["would run ingest: never run", "would run rectify: never run"]
-    assert not (ws / "stages.lock").exists() and not (ws / "data/work").exists() and calls(ws) == []
+    assert not (ws / "stages.lock").exists() and not (ws / "data/interim").exists() and calls(ws) == []
 
 
 def test_targets_force_and_set(tmp_path):
@@ -146,7 +146,7 @@ def test_targets_force_and_set(tmp_path):
     out = _run(ws, "rectify", "--set", "sync.rate_hz=15")
     assert "running rectify" in out and "running ingest" not in out
     assert lock(ws)["rectify"]["params"] == {"params.yaml": {"sync.rate_hz": 15}}
-    assert json.loads((ws / "data/work/b.txt").read_text().splitlines()[-1]) == {"sync.rate_hz": 15}
+    assert json.loads((ws / "data/interim/b.txt").read_text().splitlines()[-1]) == {"sync.rate_hz": 15}
     assert _status(ws)["rectify"] == "stale: changed param sync.rate_hz: 15 -> 30"
     _run(ws)
     n = len(calls(ws))

@@ -17,7 +17,7 @@ from dvrkds.stages.runner import recover_dir
 
 def _ws(tmp_path):
     return make_ws(tmp_path, {
-        "slow": {"cmd": cmd("partial", "data/work/out", "in.txt"), "deps": ["in.txt"], "outs": ["data/work/out"]},
+        "slow": {"cmd": cmd("partial", "data/interim/out", "in.txt"), "deps": ["in.txt"], "outs": ["data/interim/out"]},
     }, files={"in.txt": "v1"})
 
 
@@ -56,14 +56,14 @@ def _interrupted_run(ws, sig):
 
 
 def _check_previous_state_then_repair(ws, lock_before):
-    assert (ws / "data/work/out/first").read_text() == "v1" and (ws / "data/work/out/second").read_text() == "complete"
+    assert (ws / "data/interim/out/first").read_text() == "v1" and (ws / "data/interim/out/second").read_text() == "complete"
     assert (ws / "stages.lock").read_bytes() == lock_before
     res = cli(ws, "status")
     assert " ".join(res.output.split()) == "slow stale: changed dep in.txt", res.output
     res = cli(ws, "run")
     assert res.exit_code == 0, out_text(res)
-    assert (ws / "data/work/out/first").read_text() == "v2"
-    assert sorted(os.listdir(ws / "data/work")) == ["out"]  # no temporaries left behind
+    assert (ws / "data/interim/out/first").read_text() == "v2"
+    assert sorted(os.listdir(ws / "data/interim")) == ["out"]  # no temporaries left behind
     assert lock(ws)["slow"]["deps"][0]["md5"] != ""
 
 
@@ -80,7 +80,7 @@ def test_ctrl_c(tmp_path):
     assert cli(ws, "run").exit_code == 0
     before = (ws / "stages.lock").read_bytes()
     assert _interrupted_run(ws, signal.SIGINT) == 130
-    assert sorted(os.listdir(ws / "data/work")) == ["out"]  # Ctrl-C cleans up at once
+    assert sorted(os.listdir(ws / "data/interim")) == ["out"]  # Ctrl-C cleans up at once
     _check_previous_state_then_repair(ws, before)
 
 
@@ -111,7 +111,7 @@ def test_concurrent_runs_wait_or_fail_and_dead_lock_is_recovered(tmp_path):
     out = out.decode()
     assert b.returncode == 0, out
     assert f"waiting for another dvrkds run (pid {a.pid}" in out
-    assert (ws / "data/work/out/second").read_text() == "complete"
+    assert (ws / "data/interim/out/second").read_text() == "complete"
 
 
 def test_parallel_stages(tmp_path):

@@ -1,6 +1,6 @@
 """Sync: stereo pairs at the camera rate, joints resampled onto the pair stamps.
 
-`sync_trajectory(ingest_dir, out_dir, tolerance_ms, max_gap_s)` reads ingest/<traj>/ (under data/work)
+`sync_trajectory(ingest_dir, out_dir, tolerance_ms, max_gap_s)` reads ingest/<traj>/ (under data/interim)
 (`images_*.parquet` stamps only, `joints.parquet`) and writes out_dir/:
 
 - `frames.parquet`: one row per stereo pair, in stamp order: pair_index (0..), stamp_ns (left

@@ -12,7 +12,7 @@ import yaml
 from dvrkds.errors import InputError
 
 #: the stages' intermediate results, one folder per stage (relative to the workspace root)
-WORK_DIR = Path("data") / "work"
+WORK_DIR = Path("data") / "interim"
 #: the split stage's output, as stages.yaml declares it
 SPLIT_FILE = (WORK_DIR / "split.yaml").as_posix()
 
