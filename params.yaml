@@ -53,11 +53,15 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   pretrain: {epochs: 4, samples: 2048, val_samples: 256, scenes: 16, freeze_k_epochs: 1, patience: 2}   # synthetic (finetuned only); scenes: randomly placed setups
   finetune: {epochs: 4, patience: 2, replay: 0}   # on the train shards (every method); replay: synthetic batches per shard batch (finetuned)
   fewshot: {trajectories: 1, epochs: 3, patience: 2}   # novel_fewshot: on the first N novel trajectories
-  # the shard phases add a uniform +/- hand-eye offset to theta_obs of this share of the training frames
-  # (label-free: the references stay the images'), so the correction is read from the images; off: fraction 0
-  jitter: {translation_mm: [4, 14, 14], rotation_deg: 4, fraction: 0.5}
+  # the shard phases add a uniform +/- hand-eye offset to theta_obs of `fraction` of the training frames
+  # (label-free: the references stay the images'), so the correction is read from the images; off: fraction 0;
+  # mirror: the share of frames (not in the few-shot phase) moved by minus twice their trajectory's registration
+  # error as gradient descent sees it in the images, so the fine-tune sees that error with both signs; off: 0
+  jitter: {translation_mm: [4, 14, 14], rotation_deg: 0, fraction: 0.5, mirror: 0.5}
 evaluate:
   splits: [test, novel]
   batch_size: 64
-  gradient_descent: {max_iterations: 100, lr: 0.3}   # Adam on the training loss; stops at the network's mean validation loss
+  # Adam on the training loss; stops at the network's mean validation loss; warm_start: estimate (the paper's:
+  # from the previous frame's estimate) | correction (theta_obs + the previous frame's correction)
+  gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate}
   speed: {warmup: 100, frames: 600, gd_frames: 150}  # batch 1 (the paper: 1800 and 1800; see README for the full benchmark)

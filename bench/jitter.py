@@ -6,11 +6,14 @@ the test split (the set-up it was fine-tuned on) and zero-shot on the novel spli
 set-up).
 
     python bench/jitter.py --workspace .                 # shards of a campaign in ./data/shards
-    python bench/jitter.py --workspace . --jitter "4,14,14:4:0.5" --jitter=-@1 \
-        --set pretrain.samples=8192 --set "finetune={epochs: 4, patience: 2, steps: 150}"
+    python bench/jitter.py --workspace . --jitter "4,14,14:4:0.5" --jitter "4,14,14:4:0.5:0.5" --jitter=-@1 \
+        --set pretrain.samples=8192 --set "finetune={epochs: 4, patience: 2, steps: 150}" --pretrained pre/
 
-A variant is "tx,ty,tz:rotation_deg:fraction" (jitter in mm, deg, share of frames) or "-" (no
-jitter), optionally followed by "@R" (R synthetic pretraining batches replayed per shard batch);
+--pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it).
+
+A variant is "tx,ty,tz:rotation_deg:fraction[:mirror]" (jitter in mm, deg, share of frames, and the
+share of frames mirrored about the registration error that gradient descent sees, train.jitter.mirror)
+or "-" (no jitter), optionally followed by "@R" (R synthetic pretraining batches replayed per shard batch);
 write --jitter=-@R, since a value starting with "-" reads as an option. The other training
 settings are params.yaml's `train` with the --set overrides (YAML values). Prints, per variant, the
 Euclidean and geodesic RMSE (mean across trajectories) and their reductions against the
@@ -23,7 +26,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,23 +33,25 @@ import numpy as np
 import torch
 import yaml
 
-from dvrkds.correction.augment import Jitter
+from dvrkds.correction.augment import Jitter, registration_estimate
+from dvrkds.correction.checkpoint import load_model, save_model
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.correction.recipes import TrainSettings, pretrain, shard_phase_batches
+from dvrkds.correction.recipes import Phase, TrainSettings, pretrain, resume_key, shard_phase_batches, synthetic_pool
 from dvrkds.correction.training import fit
 from dvrkds.evaluation.report import network, per_trajectory, summaries, uncorrected
 
 
 def parse_jitter(text: str) -> Jitter:
-    t, r, f = text.split(":")
-    return Jitter(tuple(float(x) for x in t.split(",")), float(r), float(f))
+    t, r, f, *m = text.split(":")
+    return Jitter(tuple(float(x) for x in t.split(",")), float(r), float(f), float(m[0]) if m else 0.0)
 
 
-def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, out: Path) -> CorrectionNet:
+def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate) -> CorrectionNet:
     """The `finetuned` recipe's shard phase from an already pretrained model."""
     model = copy.deepcopy(base)
-    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, settings.seeds[0], pool)
+    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, settings.seeds[0], pool,
+                                 estimate if settings.jitter.mirror > 0 else None)
     W, H = model.cfg.image_width, model.cfg.image_height
     fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, settings.seeds[0]))
     return model
@@ -59,6 +63,7 @@ def main() -> None:
     ap.add_argument("--jitter", action="append", default=[], help="tx,ty,tz:rot_deg:fraction[@replay] or -[@replay] (repeatable)")
     ap.add_argument("--set", action="append", default=[], help="train.KEY=YAML override (without 'train.')")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--pretrained", type=Path, default=None, help="keep (or reuse) the pretrained model in this folder")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     raw = yaml.safe_load((args.workspace / "params.yaml").read_text())["train"]
@@ -78,31 +83,45 @@ def main() -> None:
     seed = settings.seeds[0]
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    base = CorrectionNet(cfg)
-    _, pool = pretrain(base, settings, seed)
-    print(f"pretrained in {time.perf_counter() - t0:.0f} s", flush=True)
+    key = resume_key(dataclasses.replace(settings, finetune=Phase(0), fewshot=Phase(0), jitter=Jitter()), shards)
+    saved = args.pretrained / key if args.pretrained else None
+    if saved is not None and (saved / "config.json").is_file():
+        base = load_model(saved)
+        pool = synthetic_pool(settings.pretrain_samples, cfg.image_width, cfg.image_height, 1000 + seed, settings.batch_size,
+                              settings.pretrain_scenes)  # for replay: pretrain's own pool
+        print(f"pretrained model loaded from {saved}", flush=True)
+    else:
+        base = CorrectionNet(cfg)
+        _, pool = pretrain(base, settings, seed)
+        print(f"pretrained in {time.perf_counter() - t0:.0f} s", flush=True)
+        if saved is not None:
+            save_model(base, saved, {"method": "pretrained", "settings_key": key})
+    estimate = None
+    if any(parse_jitter(v.split("@")[0]).mirror > 0 for v in args.jitter if not v.startswith("-")):
+        t1 = time.perf_counter()
+        estimate = registration_estimate(split["train"], cfg.image_width, cfg.image_height, settings.loss, settings.sigma)
+        print(f"registration estimate in {time.perf_counter() - t1:.0f} s", flush=True)
     variants = [("pretrained only", None, 0.0), ("no jitter", Jitter(), 0.0)]
     variants += [(f"{j} replay {r}", parse_jitter(j) if j != "-" else Jitter(), float(r))
                  for j, r in (v.split("@") if "@" in v else (v, "0") for v in args.jitter)]
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for name, jitter, replay in variants:
-            t1 = time.perf_counter()
-            if jitter is None:
-                model = base
-            else:
-                s = dataclasses.replace(settings, jitter=jitter, finetune=dataclasses.replace(settings.finetune, replay=replay))
-                model = finetune_from(s, base, pool, split["train"], split["validation"], Path(tmp))
-            row = [name, f"{time.perf_counter() - t1:.0f}"]
-            for which in ("test", "novel"):
-                frames = split[which]
-                m = summaries(per_trajectory(frames, {"uncorrected": uncorrected(frames), "net": network(model, frames)}))
-                u, n = m["uncorrected"], m["net"]
-                row += [f"{u['rmse_euclidean'][0]:.2f} -> {n['rmse_euclidean'][0]:.2f} ({n['reduction_rmse_euclidean'][0]:.1f} %)",
-                        f"{u['rot_rmse_geodesic'][0]:.2f} -> {n['rot_rmse_geodesic'][0]:.2f} ({n['reduction_rot_rmse_geodesic'][0]:.1f} %)",
-                        f"{n['rmse_z'][0]:.2f}"]
-            rows.append(row)
-            print(" | ".join(row), flush=True)
+    for name, jitter, replay in variants:
+        t1 = time.perf_counter()
+        if jitter is None:
+            model = base
+        else:
+            s = dataclasses.replace(settings, jitter=jitter, finetune=dataclasses.replace(settings.finetune, replay=replay))
+            model = finetune_from(s, base, pool, split["train"], split["validation"], estimate)
+        row = [name, f"{time.perf_counter() - t1:.0f}"]
+        for which in ("test", "novel"):
+            frames = split[which]
+            m = summaries(per_trajectory(frames, {"uncorrected": uncorrected(frames), "net": network(model, frames)}))
+            u, n = m["uncorrected"], m["net"]
+            row += [f"{u['rmse_euclidean'][0]:.2f} -> {n['rmse_euclidean'][0]:.2f} ({n['reduction_rmse_euclidean'][0]:.1f} %)",
+                    f"{u['rot_rmse_geodesic'][0]:.2f} -> {n['rot_rmse_geodesic'][0]:.2f} ({n['reduction_rot_rmse_geodesic'][0]:.1f} %)",
+                    f"{n['rmse_z'][0]:.2f}"]
+        rows.append(row)
+        print(" | ".join(row), flush=True)
     head = ["jitter (mm:deg:fraction)", "fine-tune s", "test Euclidean mm", "test geodesic deg", "test z mm",
             "novel Euclidean mm", "novel geodesic deg", "novel z mm"]
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))

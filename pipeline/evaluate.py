@@ -20,6 +20,7 @@ import torch
 
 from dvrkds.correction.checkpoint import load_model, read_config
 from dvrkds.correction.data import load_frames
+from dvrkds.correction.gradient_descent import WARM_STARTS
 from dvrkds.correction.recipes import TrainSettings
 from dvrkds.correction.training import predict
 from dvrkds.dataset.io import WORK_DIR
@@ -40,6 +41,11 @@ OUT = ctx.out("data/reports")
 (OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD = dict(EV.get("gradient_descent") or {})
 GD_ITERS, GD_LR = int(GD.get("max_iterations", 100)), float(GD.get("lr", 0.3))
+GD_WARM = str(GD.get("warm_start", "estimate"))
+if GD_WARM not in WARM_STARTS:
+    raise InputError(f"params.yaml evaluate.gradient_descent.warm_start: {GD_WARM!r} is not one of {', '.join(WARM_STARTS)} "
+                     f"(estimate: the paper's, from the previous frame's estimate)")
+OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
 SP = dict(EV.get("speed") or {})
 BATCH = int(EV.get("batch_size", 64))
 
@@ -73,10 +79,10 @@ for split in EV.get("splits", ["test", "novel"]):
     preds = {"uncorrected": report.uncorrected(frames)}
     for method in ROWS[split][1:]:
         if method == "gradient_descent":
-            print(f"evaluate: {split}: gradient descent (stereo, stop at the finetuned model's validation loss "
-                  f"{stop_loss('finetuned'):.4f} or {GD_ITERS} iterations)", flush=True)
+            print(f"evaluate: {split}: gradient descent (stereo, warm start from the previous frame's {GD_WARM}, stop at the "
+                  f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations)", flush=True)
             preds[method] = report.gradient_descent(frames, True, W, H, SETTINGS.loss, stop_loss("finetuned"), GD_ITERS, GD_LR,
-                                                    SETTINGS.sigma, progress(f"{split} gradient descent"))
+                                                    SETTINGS.sigma, progress(f"{split} gradient descent"), warm=GD_WARM)
         elif method in models:
             preds[method] = report.network(models[method], frames, BATCH, SETTINGS.sigma, progress(f"{split} {method}"))
     for method, p in preds.items():
@@ -117,17 +123,22 @@ if "test" in frames_by_split:
     rows = np.flatnonzero(f.trajectory == first)
     warm, n_net, n_gd = int(SP.get("warmup", 100)), int(SP.get("frames", 1800)), int(SP.get("gd_frames", 1800))
 
-    singles = [f.batch(rows[[i % len(rows)]], W, H) for i in range(warm + max(n_net, n_gd))]  # batch-1 frames
+    rows = rows[np.argsort(f.frame_index[rows], kind="stable")]
+    # batch-1 frames, the trajectory played forwards then backwards when it is shorter (no jump)
+    singles = [f.batch(rows[[speed.back_and_forth(i, len(rows))]], W, H) for i in range(warm + max(n_net, n_gd))]
     net_frames, gd_frames = singles[:warm + n_net], singles[:warm + n_gd]
     for method in ("scratch_mono", "finetuned"):
         if method in models:
             ctx.progress(0, 1, f"speed {method}")
             speed_rows.append(speed.time_network(models[method], net_frames, warm, SETTINGS.sigma))
-    for stereo, ref in ((False, "scratch_mono"), (True, "finetuned")):
+    # the baseline in both modes, and in stereo also with the other warm start (for comparison)
+    for stereo, ref, how in ((False, "scratch_mono", GD_WARM), (True, "finetuned", GD_WARM), (True, "finetuned", OTHER_WARM)):
         if ref in configs:
-            ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'}")
+            ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'} ({how})")
             row = speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS, GD_LR,
-                                                 SETTINGS.sigma)
+                                              SETTINGS.sigma, how)
+            if how == GD_WARM:
+                row.method = "gradient descent"
             speed_rows.append(row)
     speed_head = ["Mode", "Method", "Time (ms)", "Iterations", "FPS"]
     speed_table = [[r.mode, r.method, f"{r.ms[0]:.2f} ± {r.ms[1]:.2f}", f"{r.iterations[0]:.1f} ± {r.iterations[1]:.1f}",
@@ -136,8 +147,10 @@ if "test" in frames_by_split:
                        "warmup": warm, "frames_network": n_net, "frames_gradient_descent": n_gd, "trajectory": first,
                        "torch_threads": torch.get_num_threads(), "device": "cpu"},
                        f"Batch size 1, {warm} warm-up frames, then {n_net} frames (network; its time includes rendering the "
-                       f"theta_obs masks and features) and {n_gd} frames (gradient descent) of test trajectory {first}, "
-                       f"{torch.get_num_threads()} CPU threads.")
+                       f"theta_obs masks and features) and {n_gd} frames (gradient descent, warm-started from the previous "
+                       f"frame's {GD_WARM}; the last row from the previous frame's {OTHER_WARM}) of test trajectory {first}, "
+                       f"{torch.get_num_threads()} CPU threads. Time: per frame; FPS: frames over their total time "
+                       f"(1000 / mean ms), as the paper's.")
 
 # ---- targets -------------------------------------------------------------------------------------
 def stat(split, method, key):
@@ -168,6 +181,9 @@ nf, gf = fps("Stereo", "network"), fps("Stereo", "gradient descent")
 check("stereo FPS network / gradient descent", None if nf is None or gf is None else nf / gf, ">= 10", lambda v: v >= 10,
       "21.45 / 2.72 = 7.9")
 check("stereo network FPS, batch 1, CPU", nf, ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")
+go = fps("Stereo", f"gradient descent ({OTHER_WARM} warm start)")
+checks.append({"figure": f"stereo FPS network / gradient descent warm-started from the previous {OTHER_WARM} (not a target)",
+               "measured": None if nf is None or go is None else nf / go, "target": "-", "met": None, "paper": "-"})
 check("novel: Euclidean error reduction, zero-shot (%)", stat("novel", "finetuned", "reduction_rmse_euclidean"), ">= 50",
       lambda v: v >= 50, "2.37 mm norm RMSE")
 zs, fs = stat("novel", "finetuned", "rmse_euclidean"), stat("novel", "novel_fewshot", "rmse_euclidean")

@@ -5,6 +5,7 @@ params.yaml settings."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -63,11 +64,11 @@ def test_no_jitter_is_the_identity():
 
 
 def test_jitter_settings_from_params():
-    s = TrainSettings.from_params({"jitter": {"translation_mm": [1, 2, 3], "rotation_deg": 2, "fraction": 0.25}})
-    assert s.jitter == Jitter((1.0, 2.0, 3.0), 2.0, 0.25)
     d = TrainSettings().jitter
-    assert d.active  # on by default, with the synthetic sampler's hand-eye spread
-    assert TrainSettings.from_params({"jitter": {"fraction": 0.3}}).jitter == Jitter(d.translation_mm, d.rotation_deg, 0.3)
+    s = TrainSettings.from_params({"jitter": {"translation_mm": [1, 2, 3], "rotation_deg": 2, "fraction": 0.25}})
+    assert s.jitter == Jitter((1.0, 2.0, 3.0), 2.0, 0.25, d.mirror)  # what is not given keeps its default
+    assert d.active and d.mirror == 0.5  # on by default, with the synthetic sampler's hand-eye spread, and mirrored
+    assert TrainSettings.from_params({"jitter": {"fraction": 0.3}}).jitter == Jitter(d.translation_mm, d.rotation_deg, 0.3, d.mirror)
     assert not TrainSettings.from_params({"jitter": {"fraction": 0}}).jitter.active
 
 
@@ -76,8 +77,8 @@ def test_jitter_settings_from_params():
     ({"translation_mm": [1, 2]}, ["train.jitter: translation_mm needs three values", "got"]),
     ({"translation_mm": [1, -2, 3]}, ["train.jitter: translation_mm needs three values >= 0"]),
     ({"translation_mm": "123"}, ["train.jitter.translation_mm: expected a list of three numbers"]),
-    ({"fraction": 1.5}, ["fraction in [0, 1]"]),
-    ({"rotation_deg": "lots"}, ["train.jitter: translation_mm must be three numbers, rotation_deg and fraction numbers"]),
+    ({"fraction": 1.5}, ["fraction and mirror in [0, 1]"]),
+    ({"rotation_deg": "lots"}, ["train.jitter: translation_mm must be three numbers, rotation_deg, fraction and mirror numbers"]),
     (False, ["train.jitter: expected a mapping", "set fraction: 0"]),
     (5, ["train.jitter: expected a mapping"]),
 ])
@@ -155,7 +156,7 @@ def test_the_shard_phase_batches_carry_the_jitter_and_the_replay_of_the_settings
     _, synthetic = _batches(n_batches=2, size=4)
     for b in synthetic:
         b.theta_obs += 100.0
-    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 1.0}, "finetune": {"replay": 1}})
+    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 1.0, "rotation_deg": 4}, "finetune": {"replay": 1}})
     cfg = ModelConfig(image_width=64, image_height=48)
     out = list(shard_phase_batches(s, s.finetune, frames, cfg, seed=0, pool=synthetic)(0))
     shard = [b for b in out if float(b.theta_obs.min()) < 50]
@@ -182,3 +183,65 @@ def test_the_resume_key_follows_the_effective_settings_and_the_shards(tmp_path):
     assert resume_key(TrainSettings.from_params({"finetune": {"epochs": 4, "patience": 2, "replay": 1}}), tmp_path) != default
     (tmp_path / "meta" / "info.json").write_text('{"a": 2}')
     assert resume_key(TrainSettings.from_params({}), tmp_path) != default
+
+
+def _frame_set(n: int = 12, trajectories: tuple[str, ...] = ("a",)):
+    from dvrkds.correction.data import FrameSet
+
+    rng = np.random.default_rng(0)
+    cam = StereoCamera(64, 48, 60.0, 60.0, 32.0, 24.0, 0.005)
+    traj = np.array([trajectories[i * len(trajectories) // n] for i in range(n)])
+    return FrameSet(trajectory=traj, scenario=np.array(["plain"] * n), calib_set=np.array(["seen"] * n),
+                    frame_index=np.arange(n), stamp_ns=np.arange(n), masks=np.zeros((n, 2, 48, 64), np.uint8),
+                    keypoints=rng.uniform(0, 60, (n, 2, 6, 2)).astype(np.float32), keypoint_conf=np.ones((n, 2, 6), np.float32),
+                    lines=np.zeros((n, 2, 2, 2), np.float32), lines_valid=np.ones((n, 2), bool),
+                    theta_obs=np.arange(n, dtype=np.float32)[:, None].repeat(10, 1), T_obs=np.tile(np.eye(4), (n, 1, 1)),
+                    T_gt=np.tile(np.eye(4), (n, 1, 1)), gt_valid=np.ones(n, bool), cameras={"seen": cam})
+
+
+def test_mirrored_frames_move_by_minus_twice_the_estimate_on_about_the_share_per_epoch():
+    from dvrkds.correction.augment import mirrored
+
+    n = 4000
+    frames = _frame_set(n, ("a", "b"))
+    estimate = np.zeros((n, 10))
+    estimate[frames.trajectory == "a", :3] = [0.002, 0.011, -0.011]
+    estimate[frames.trajectory == "b", :3] = [0.001, 0.009, -0.013]
+    epoch = mirrored(frames, estimate, 0.5, seed=3)
+    f0, again, f1 = epoch(0), epoch(0), epoch(1)
+    d = f0.theta_obs - frames.theta_obs
+    moved = np.any(d != 0, axis=1)
+    assert 0.46 < moved.mean() < 0.54
+    assert np.allclose(d[moved], -2 * estimate[moved], atol=1e-6) and not d[~moved].any()
+    assert np.array_equal(f0.theta_obs, again.theta_obs) and not np.array_equal(f0.theta_obs, f1.theta_obs)
+    assert f0.masks is frames.masks and np.array_equal(frames.theta_obs[:, 0], np.arange(n))  # the input is left alone
+    assert mirrored(frames, estimate, 0.0, seed=3)(0) is frames
+
+
+def test_the_shard_phase_mirrors_about_the_estimate_only_when_asked():
+    from dvrkds.correction.model import ModelConfig
+    from dvrkds.correction.recipes import shard_phase_batches
+
+    n = 12
+    frames = _frame_set(n)
+    estimate = np.zeros((n, 10))
+    estimate[:, 1] = 0.25  # far larger than any jitter, so that a mirrored row is plain to see
+    cfg = ModelConfig(image_width=64, image_height=48)
+    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0, "mirror": 1.0}})
+    rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0, estimate=estimate)(0)])
+    assert np.allclose((rows[:, 1] - rows[:, 0]).numpy(), -0.5)  # every row, by -2 x the estimate
+    rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0)(0)])
+    assert torch.equal(rows[:, 1], rows[:, 0])  # no estimate given: nothing to mirror about
+
+
+def test_mirror_settings_from_params():
+    import yaml
+
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    assert TrainSettings().jitter == TrainSettings.from_params(params["train"]).jitter  # the code's default is params.yaml's
+    assert TrainSettings.from_params({"jitter": {"mirror": 0.25}}).jitter.mirror == 0.25
+    for bad in (1.5, -0.1):
+        with pytest.raises(InputError, match=r"train.jitter: .*fraction and mirror in \[0, 1\]"):
+            TrainSettings.from_params({"jitter": {"mirror": bad}})
+    with pytest.raises(InputError, match="fraction and mirror numbers"):
+        TrainSettings.from_params({"jitter": {"mirror": "half"}})

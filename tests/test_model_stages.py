@@ -102,10 +102,12 @@ def test_tables_plots_and_targets(workspace):
     assert "| finetuned | RMSE (mm)" in md and "| gradient_descent | Error reduction" in md
     speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
     assert {(r["mode"], r["method"]) for r in speed} == {("Mono", "network"), ("Stereo", "network"),
-                                                         ("Mono", "gradient descent"), ("Stereo", "gradient descent")}
+                                                         ("Mono", "gradient descent"), ("Stereo", "gradient descent"),
+                                                         ("Stereo", "gradient descent (correction warm start)")}
     assert all(r["fps_mean"] > 0 for r in speed)
     targets = json.loads((reports / "targets.json").read_text())
-    assert len(targets) == 7 and all(t["measured"] is not None for t in targets)
+    assert len(targets) == 8 and all(t["measured"] is not None for t in targets)
+    assert sum(t["met"] is None for t in targets) == 1  # the other warm start's ratio: for comparison, not a target
     for png in ("loss_curves", "test_trajectory", "error_densities", "outlines"):
         assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [

@@ -526,9 +526,6 @@ def test_gradient_descent_stop_loss_and_first_frames(scene):
     assert not done.iterations.any()
     first = frames.frame_index == 0
     assert not first.all()
-    # every frame starts at its own theta_obs plus the previous frame's correction (zero here), not at
-    # the previous frame's estimate (which would carry the previous frame's joints)
-    assert np.allclose(done.T, frames.T_obs, atol=1e-6)
     # A first frame's estimate depends on its own frame only (not on the other rows).
     pred = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
     alone = gradient_descent(frames.subset(first), True, 96, 72, WEIGHTS, stop_loss=1e-6, max_iterations=8)
@@ -562,3 +559,64 @@ def test_a_foreign_safetensors_file_is_not_taken_for_a_training_state(tmp_path):
     with pytest.raises(InputError, match="state.safetensors: not a dvrkds training state"):
         load_resume(tmp_path / "state", model, torch.optim.Adam(model.parameters()))
     assert load_resume(tmp_path / "absent", model, torch.optim.Adam(model.parameters())) is None
+
+
+def test_gradient_descent_warm_starts_from_the_previous_estimate_or_carries_the_correction(scene):
+    frames, _, _ = _gd_frames(scene)
+    # A stop loss every frame meets at once: each frame keeps its start.
+    paper = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5)
+    carried = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5, warm="correction")
+    assert not paper.iterations.any() and not carried.iterations.any()
+    # the paper's: the previous frame's estimate itself, so every frame keeps its trajectory's first
+    # theta_obs (the robot's motion since is left to the optimiser)
+    for t in ("t0", "t1"):
+        rows = np.flatnonzero(frames.trajectory == t)
+        first = rows[frames.frame_index[rows] == 0][0]
+        assert np.allclose(paper.T[rows], frames.T_obs[first], atol=1e-6)
+        assert not np.allclose(frames.T_obs[rows], frames.T_obs[first], atol=1e-4)  # they do move
+    # carried: theta_obs plus the previous correction (zero here)
+    assert np.allclose(carried.T, frames.T_obs, atol=1e-6)
+    with pytest.raises(ValueError, match="warm start must be one of estimate, correction"):
+        gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5, warm="previous")
+
+
+def test_warm_start_values():
+    from dvrkds.correction.gradient_descent import warm_start
+
+    obs, prev_hat, prev_obs = torch.full((1, 10), 5.0), torch.full((1, 10), 2.0), torch.full((1, 10), 1.5)
+    assert torch.equal(warm_start(obs, None, None, "estimate"), obs) and torch.equal(warm_start(obs, None, None, "correction"), obs)
+    assert torch.equal(warm_start(obs, prev_hat, prev_obs, "estimate"), prev_hat)
+    assert torch.equal(warm_start(obs, prev_hat, prev_obs, "correction"), torch.full((1, 10), 5.5))
+
+
+def test_frame_rate_is_frames_over_their_total_time_as_the_paper():
+    from dvrkds.evaluation.speed import back_and_forth, frame_rate
+
+    # the paper's Table III: 46.62 ms a frame is 21.45 FPS; 31.67 ms x 11.6 iterations is 2.72 FPS
+    assert math.isclose(frame_rate([0.04662])[0], 21.45, abs_tol=0.005)
+    assert math.isclose(frame_rate([0.03167 * 11.6])[0], 2.72, abs_tol=0.005)
+    # three 1 ms frames and one of 97 ms: 4 frames in 0.1 s, 40 FPS (the mean of 1 / t would say 752)
+    fps, spread = frame_rate([0.001, 0.001, 0.001, 0.097])
+    assert math.isclose(fps, 40.0, rel_tol=1e-9)
+    assert math.isclose(spread, 40.0 * math.sqrt(1728.0) / 25.0, rel_tol=1e-9)  # ms: mean 25, std sqrt(1728)
+    assert [back_and_forth(i, 4) for i in range(9)] == [0, 1, 2, 3, 2, 1, 0, 1, 2]
+    assert [back_and_forth(i, 1) for i in range(3)] == [0, 0, 0]
+
+
+def test_the_registration_estimate_recovers_each_trajectorys_constant_error(scene):
+    from dvrkds.correction.augment import registration_estimate
+
+    frames, theta_true, _ = _gd_frames(scene)
+    est = registration_estimate(frames, 96, 72, WEIGHTS, per_trajectory=2)
+    assert est.shape == (5, 10) and not est[:, 3:].any()  # the camera-to-PSM translation only
+    for t in ("t0", "t1"):
+        rows = np.flatnonzero(frames.trajectory == t)
+        assert np.allclose(est[rows], est[rows[0]])  # one estimate a trajectory
+    assert not np.allclose(est[frames.trajectory == "t0"][0], est[frames.trajectory == "t1"][0])
+    # theta_obs moved by the estimate lands near the truth: under half the uncorrected error per frame
+    T_true = theta_to_eef(theta_true).numpy()
+    moved = theta_to_eef(torch.as_tensor(frames.theta_obs, dtype=torch.float64) + torch.as_tensor(est)).numpy()
+    err_obs = np.linalg.norm(frames.T_obs[:, :3, 3] - T_true[:, :3, 3], axis=-1)
+    err_est = np.linalg.norm(moved[:, :3, 3] - T_true[:, :3, 3], axis=-1)
+    assert (err_est < 0.5 * err_obs).all(), (err_obs * 1e3, err_est * 1e3)
+

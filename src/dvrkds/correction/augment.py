@@ -7,10 +7,18 @@ applies it unchanged to a recalibrated set-up. Adding a random hand-eye offset t
 training frames (the reference masks, keypoints and lines stay those of the images) makes the
 needed correction vary from frame to frame, so it can only be read from the images. The loss still
 compares the rendering of theta_hat with the image features only: no ground truth is used.
+
+A uniform offset still leaves the set-up's error as the centre of what the network sees, so it
+keeps the error's sign: a recalibrated set-up whose error has the other sign is then corrected the
+wrong way. Mirroring removes that centre: a share of the frames has theta_obs moved by minus twice
+the trajectory's registration error as the images show it (gradient descent on the same image loss,
+`registration_estimate`), so that the correction those frames need is the opposite of the set-up's
+and the fine-tune sees the error with both signs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 from typing import Callable, Iterator
@@ -18,18 +26,24 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
+from dvrkds.correction.data import FrameSet
+from dvrkds.correction.gradient_descent import refine_pose
+from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.training import FrameBatch
+from dvrkds.render.tool_render import ToolRender
 
 
 @dataclass(frozen=True)
 class Jitter:
     """params.yaml train.jitter: uniform +/- offsets added to theta_obs (camera-to-PSM part) of a
     `fraction` of the shard training frames; translation_mm = (0, 0, 0) and rotation_deg = 0 turn
-    it off."""
+    it off. mirror: the share of the frames (drawn independently) whose theta_obs also moves by
+    minus twice their trajectory's `registration_estimate` (0: none)."""
 
     translation_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation_deg: float = 0.0
     fraction: float = 0.5
+    mirror: float = 0.0
 
     @classmethod
     def from_dict(cls, d: dict, base: "Jitter | None" = None, where: str = "params.yaml train.jitter") -> "Jitter":
@@ -38,25 +52,30 @@ class Jitter:
 
         base = base or cls()
         if not isinstance(d, dict):
-            raise InputError(f"{where}: expected a mapping {{translation_mm, rotation_deg, fraction}}, got {d!r}; "
+            raise InputError(f"{where}: expected a mapping {{translation_mm, rotation_deg, fraction, mirror}}, got {d!r}; "
                              f"to turn it off set fraction: 0")
-        unknown = set(d) - {"translation_mm", "rotation_deg", "fraction"}
+        unknown = set(d) - {"translation_mm", "rotation_deg", "fraction", "mirror"}
         if unknown:
-            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} (translation_mm, rotation_deg, fraction)")
+            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} (translation_mm, rotation_deg, fraction, mirror)")
         d = {**base.to_dict(), **d}
         if not isinstance(d["translation_mm"], (list, tuple)):
             raise InputError(f"{where}.translation_mm: expected a list of three numbers (mm), got {d['translation_mm']!r}")
         try:
             t = tuple(float(x) for x in d["translation_mm"])
-            out = cls(translation_mm=t, rotation_deg=float(d["rotation_deg"]), fraction=float(d["fraction"]))
+            out = cls(translation_mm=t, rotation_deg=float(d["rotation_deg"]), fraction=float(d["fraction"]),
+                      mirror=float(d["mirror"]))
         except (TypeError, ValueError):
-            raise InputError(f"{where}: translation_mm must be three numbers, rotation_deg and fraction numbers; got {d!r}") from None
-        if len(t) != 3 or min(t) < 0 or out.rotation_deg < 0 or not 0.0 <= out.fraction <= 1.0:
-            raise InputError(f"{where}: translation_mm needs three values >= 0, rotation_deg >= 0 and fraction in [0, 1]; got {d!r}")
+            raise InputError(f"{where}: translation_mm must be three numbers, rotation_deg, fraction and mirror numbers; "
+                             f"got {d!r}") from None
+        if (len(t) != 3 or min(t) < 0 or out.rotation_deg < 0 or not 0.0 <= out.fraction <= 1.0
+                or not 0.0 <= out.mirror <= 1.0):
+            raise InputError(f"{where}: translation_mm needs three values >= 0, rotation_deg >= 0, fraction and mirror in [0, 1]; "
+                             f"got {d!r}")
         return out
 
     def to_dict(self) -> dict:
-        return {"translation_mm": list(self.translation_mm), "rotation_deg": self.rotation_deg, "fraction": self.fraction}
+        return {"translation_mm": list(self.translation_mm), "rotation_deg": self.rotation_deg, "fraction": self.fraction,
+                "mirror": self.mirror}
 
     @property
     def active(self) -> bool:
@@ -87,3 +106,50 @@ def jittered(batches: Callable[[int], Iterator[FrameBatch]], jitter: Jitter, see
             offsets = torch.as_tensor(hand_eye_offsets(len(b.theta_obs), jitter, rng), dtype=b.theta_obs.dtype)
             yield replace(b, theta_obs=b.theta_obs + offsets)
     return epoch_batches
+
+
+def registration_estimate(frames: FrameSet, width: int, height: int, weights: LossWeights, sigma: float = 1.0,
+                          per_trajectory: int = 4, iterations: int = 100, lr: float = 0.3) -> np.ndarray:
+    """Each trajectory's registration error as its images show it, label-free.
+
+    Gradient descent on the training loss (stereo, `dvrkds.correction.gradient_descent`, constant
+    lr as the baseline: annealing it stops short in depth) from theta_obs of `per_trajectory`
+    frames spread over each trajectory; the trajectory's estimate is
+    the median of their theta - theta_obs on the camera-to-PSM translation (theta[0:3]). The
+    rotation is left out: on a thin instrument the optimiser trades it against the wrist joints,
+    so it is poorly determined (mirroring it made the novel split's rotation worse, measured).
+
+    Returns:
+        (N, 10) per frame of `frames`: its trajectory's estimate, zero but for theta[0:3].
+    """
+    out = np.zeros((len(frames), 10))
+    picks, owners = [], []
+    for name in frames.trajectories():
+        rows = np.flatnonzero(frames.trajectory == name)
+        picks.append(rows[np.unique(np.linspace(0, len(rows) - 1, min(per_trajectory, len(rows))).round().astype(int))])
+        owners.append(rows)
+    chosen = np.concatenate(picks)
+    by_row = {}
+    for calib in sorted(set(frames.calib_set[chosen].tolist())):
+        rows = chosen[frames.calib_set[chosen] == calib]
+        b = frames.batch(rows, width, height)
+        ref = ToolRender(b.masks, b.keypoints, b.lines)
+        r = refine_pose(b.theta_obs, ref, b.camera, ("left", "right"), weights, iterations=iterations, lr=lr, sigma=sigma,
+                        cosine=False, keypoint_weights=b.keypoint_weights, lines_valid=b.lines_valid,
+                        feature_camera=b.feature_camera)
+        for row, d in zip(rows, (r.theta - b.theta_obs).detach().double().numpy()):
+            by_row[int(row)] = d
+    for pick, rows in zip(picks, owners):
+        out[rows, 0:3] = np.median(np.stack([by_row[int(i)] for i in pick]), axis=0)[0:3]
+    return out
+
+
+def mirrored(frames: FrameSet, estimate: np.ndarray, share: float, seed: int) -> Callable[[int], FrameSet]:
+    """epoch -> `frames` with theta_obs of about `share` of them moved by -2 `estimate` (N, 10)
+    (seeded by seed and epoch): those frames need the opposite of their set-up's correction."""
+    def epoch_frames(epoch: int) -> FrameSet:
+        if share <= 0:
+            return frames
+        pick = np.random.default_rng([seed, epoch, 0x4D]).uniform(size=len(frames)) < share
+        return dataclasses.replace(frames, theta_obs=frames.theta_obs - 2.0 * pick[:, None] * estimate)
+    return epoch_frames

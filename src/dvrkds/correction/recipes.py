@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
-from dvrkds.correction.augment import Jitter, jittered
+from dvrkds.correction.augment import Jitter, jittered, mirrored, registration_estimate
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.data import FrameSet
 from dvrkds.correction.distributed import training_device, world, wrap
@@ -82,8 +82,10 @@ class TrainSettings:
     finetune: Phase = field(default_factory=lambda: Phase(epochs=4, patience=2))
     fewshot: Phase = field(default_factory=lambda: Phase(epochs=3, patience=2))
     fewshot_trajectories: int = 1
-    # on the shard phases (finetune, fewshot) of every method; the sampler's injected hand-eye spread
-    jitter: Jitter = field(default_factory=lambda: Jitter(translation_mm=(4.0, 14.0, 14.0), rotation_deg=4.0, fraction=0.5))
+    # on the shard phases of every method: the sampler's hand-eye translation spread on half the
+    # frames, and half the frames mirrored about the set-up's error (not in the few-shot phase)
+    jitter: Jitter = field(default_factory=lambda: Jitter(translation_mm=(4.0, 14.0, 14.0), rotation_deg=0.0, fraction=0.5,
+                                                          mirror=0.5))
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
 
     @classmethod
@@ -214,16 +216,30 @@ def reshuffled(pool: list[FrameBatch], seed: int) -> Callable[[int], Iterator[Fr
     return epoch_batches
 
 
-def shard_batches(frames: FrameSet, cfg: ModelConfig, batch_size: int, seed: int) -> Callable[[int], Iterator[FrameBatch]]:
-    return lambda epoch: frames.batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
+def shard_batches(frames: FrameSet | Callable[[int], FrameSet], cfg: ModelConfig, batch_size: int,
+                  seed: int) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the frames (or the epoch's frames) shuffled into batches."""
+    of = frames if callable(frames) else (lambda epoch: frames)
+    return lambda epoch: of(epoch).batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
 
 
 def shard_phase_batches(settings: "TrainSettings", phase: Phase, frames: FrameSet, cfg: ModelConfig, seed: int,
-                        pool: list[FrameBatch] = ()) -> Callable[[int], Iterator[FrameBatch]]:
-    """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs jittered
+                        pool: list[FrameBatch] = (), estimate: np.ndarray | None = None) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs mirrored about
+    the registration `estimate` (N, 10) when given (`settings.jitter.mirror`) and jittered
     (`settings.jitter`), synthetic batches of `pool` replayed (`phase.replay`)."""
-    shards = jittered(shard_batches(frames, cfg, settings.batch_size, seed), settings.jitter, seed)
+    source = frames if estimate is None else mirrored(frames, estimate, settings.jitter.mirror, seed)
+    shards = jittered(shard_batches(source, cfg, settings.batch_size, seed), settings.jitter, seed)
     return with_replay(shards, list(pool), phase.replay, seed)
+
+
+def mirror_estimate(settings: TrainSettings, frames: FrameSet) -> np.ndarray | None:
+    """The registration estimate that `train.jitter.mirror` needs on these shard frames (None when
+    mirror is 0), label-free (`dvrkds.correction.augment.registration_estimate`)."""
+    if settings.jitter.mirror <= 0:
+        return None
+    cfg = settings.model
+    return registration_estimate(frames, cfg.image_width, cfg.image_height, settings.loss, settings.sigma)
 
 
 def this_rank(batches: Iterator[FrameBatch], equal_shares: bool = False) -> Iterator[FrameBatch]:
@@ -295,7 +311,8 @@ def with_replay(shard: Callable[[int], Iterator[FrameBatch]], pool: list[FrameBa
 
 
 def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, val: FrameSet, resume_dir: Path | None,
-              base: CorrectionNet | None, log: Callable[[str], None]) -> tuple[CorrectionNet, dict[str, Any]]:
+              base: CorrectionNet | None, log: Callable[[str], None],
+              estimate: np.ndarray | None) -> tuple[CorrectionNet, dict[str, Any]]:
     torch.manual_seed(seed)
     cfg = dataclasses.replace(settings.model, **VARIANTS[method])
     device = training_device(settings.device)
@@ -323,7 +340,7 @@ def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, 
         curves["pretrain"] = {"train": r.train_loss, "validation": r.val_loss}
     phase = settings.fewshot if method == "novel_fewshot" else settings.finetune
     name = "fewshot" if method == "novel_fewshot" else "finetune"
-    shard_train = shard_phase_batches(settings, phase, train, cfg, seed, pool)
+    shard_train = shard_phase_batches(settings, phase, train, cfg, seed, pool, estimate)
     r = fit(model, shared(shard_train, training=True),
             shared(lambda: val.batches(2 * settings.batch_size, W, H)), settings.fit_config(phase, seed),
             on_epoch=on_epoch(name), resume=stem(name), forward=forward)
@@ -334,14 +351,22 @@ def _seed_run(settings: TrainSettings, method: str, seed: int, train: FrameSet, 
 
 def train_method(settings: TrainSettings, method: str, train: FrameSet, val: FrameSet, out_dir: Path,
                  resume_dir: Path | None = None, base: CorrectionNet | None = None,
-                 log: Callable[[str], None] = print, extra: dict[str, Any] | None = None) -> Trained:
-    """Train `method` once per seed, keep the lowest validation loss, write out_dir/<method>/."""
+                 log: Callable[[str], None] = print, extra: dict[str, Any] | None = None,
+                 estimate: np.ndarray | None = None) -> Trained:
+    """Train `method` once per seed, keep the lowest validation loss, write out_dir/<method>/.
+
+    estimate: `mirror_estimate(settings, train)` when already computed (it is computed here when
+    `train.jitter.mirror` needs it); `novel_fewshot` adapts to its set-up, so it is never mirrored."""
     if len(train) == 0 or len(val) == 0:
         raise InputError(f"train: method {method} has no {'training' if len(train) == 0 else 'validation'} frames in the shards")
+    if method == "novel_fewshot":
+        estimate = None
+    elif estimate is None:
+        estimate = mirror_estimate(settings, train)
     best: tuple[CorrectionNet, dict] | None = None
     runs = []
     for seed in settings.seeds:
-        model, rec = _seed_run(settings, method, seed, train, val, resume_dir, base, log)
+        model, rec = _seed_run(settings, method, seed, train, val, resume_dir, base, log, estimate)
         runs.append({k: rec[k] for k in ("seed", "best_epoch", "best_validation_loss", "seconds")})
         if best is None or rec["best_validation_loss"] < best[1]["best_validation_loss"] or math.isnan(best[1]["best_validation_loss"]):
             best = (model, rec)

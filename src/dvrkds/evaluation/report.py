@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 import torch
 
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.gradient_descent import RefineResult, refine_pose
+from dvrkds.correction.gradient_descent import RefineResult, refine_pose, warm_start
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
 from dvrkds.correction.training import FrameBatch, predict
@@ -81,11 +81,10 @@ def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: Loss
 
 def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, weights: LossWeights, stop_loss: float,
                      max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
-                     progress: Callable[[int, int], None] | None = None) -> Prediction:
+                     progress: Callable[[int, int], None] | None = None, warm: str = "estimate") -> Prediction:
     """The per-frame baseline (paper II.G): Adam on the training loss over theta, each frame
-    warm-started from the previous frame's estimate carried along with the robot's own motion
-    (theta_obs + the previous frame's theta_hat - theta_obs; starting at the previous theta_hat
-    itself would drop the joint motion in between), the first frame of a trajectory from theta_obs,
+    warm-started from the previous frame's result (`dvrkds.correction.gradient_descent.warm_start`:
+    "estimate", the paper's, or "correction"), the first frame of a trajectory from theta_obs,
     stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`. The
     trajectories advance in lockstep, one frame each per step, as one batch (each frame still
     stops on its own)."""
@@ -95,21 +94,20 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
     for name in sorted(set(frames.calib_set.tolist())):
         rows_of = [np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name)) for t in frames.trajectories()]
         rows_of = [r[np.argsort(frames.frame_index[r], kind="stable")] for r in rows_of if len(r)]
-        previous = [None] * len(rows_of)  # previous frame's correction per trajectory
+        previous: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(rows_of)  # (theta_hat, theta_obs)
         for step in range(max((len(r) for r in rows_of), default=0)):
             live = [j for j, r in enumerate(rows_of) if step < len(r)]
             rows = np.array([rows_of[j][step] for j in live])
             b = frames.batch(rows, width, height)
-            start = b.theta_obs.double().clone()
-            for k, j in enumerate(live):
-                if previous[j] is not None:
-                    start[k] += previous[j]
+            obs = b.theta_obs.double()
+            start = torch.stack([warm_start(obs[k:k + 1], *(previous[j] or (None, None)), how=warm)[0]
+                                 for k, j in enumerate(live)])
             r = refine_batch(b, start, stereo, weights, stop_loss, max_iterations, lr, sigma)
             est = r.theta.detach().double()
             theta[rows] = est.numpy()
             iters[rows] = r.iterations.numpy()
             for k, j in enumerate(live):
-                previous[j] = est[k] - b.theta_obs[k].double()
+                previous[j] = (est[k:k + 1], obs[k:k + 1])
             done += len(rows)
             if progress:
                 progress(done, len(frames))

@@ -81,11 +81,13 @@ def render_theta_split(
 ) -> ToolRender:
     """Silhouettes at `mask_camera`'s size, keypoints and lines at `feature_camera`'s (the full
     resolution, where detectors run; `mask_camera` when None)."""
-    masks = render_theta(theta, mask_camera, sides, sigma)
     if feature_camera is None:
-        return masks
-    feats = render_theta(theta, feature_camera, sides, silhouettes=False)
-    return ToolRender(masks.silhouettes, feats.keypoints, feats.lines)
+        return render_theta(theta, mask_camera, sides, sigma)
+    frames = theta_to_frames(theta)  # once for both cameras
+    feats = render_frames(frames, feature_camera, sides, silhouettes=False)
+    ends = capsule_endpoints(frames)
+    sil = soft_silhouettes(ends, capsule_radii(dtype=frames.dtype, device=frames.device), mask_camera, sides, sigma)
+    return ToolRender(sil, feats.keypoints, feats.lines)
 
 
 def _face_materials() -> tuple[np.ndarray, np.ndarray]:
