@@ -41,10 +41,10 @@ OUT = ctx.out("data/reports")
 (OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD = dict(EV.get("gradient_descent") or {})
 GD_ITERS, GD_LR = int(GD.get("max_iterations", 100)), float(GD.get("lr", 0.3))
-GD_WARM = str(GD.get("warm_start", "estimate"))
+GD_WARM = str(GD.get("warm_start", "correction"))
 if GD_WARM not in WARM_STARTS:
     raise InputError(f"params.yaml evaluate.gradient_descent.warm_start: {GD_WARM!r} is not one of {', '.join(WARM_STARTS)} "
-                     f"(estimate: the paper's, from the previous frame's estimate)")
+                     f"(correction: theta_obs + the previous frame's correction; estimate: the previous frame's estimate)")
 OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
 SP = dict(EV.get("speed") or {})
 BATCH = int(EV.get("batch_size", 64))

@@ -103,7 +103,7 @@ def test_tables_plots_and_targets(workspace):
     speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
     assert {(r["mode"], r["method"]) for r in speed} == {("Mono", "network"), ("Stereo", "network"),
                                                          ("Mono", "gradient descent"), ("Stereo", "gradient descent"),
-                                                         ("Stereo", "gradient descent (correction warm start)")}
+                                                         ("Stereo", "gradient descent (estimate warm start)")}
     assert all(r["fps_mean"] > 0 for r in speed)
     targets = json.loads((reports / "targets.json").read_text())
     assert len(targets) == 8 and all(t["measured"] is not None for t in targets)
