@@ -14,8 +14,9 @@ Methods (the names of the evaluation rows and of the model folders):
 
 Every method is trained once per seed; the model with the lowest validation loss is kept. No
 ground truth is used anywhere in training. The shard phases (finetune, fewshot) can perturb theta_obs
-of some training frames (`train.jitter`, `dvrkds.correction.augment`), so that the correction has to
-be read from the images rather than learnt as the set-up's constant registration error. Training
+of some training frames (`train.jitter`, `dvrkds.correction.augment`), and the fine-tunes mirror some
+about the trajectory's registration error as label-free gradient descent sees it, so that the
+correction has to be read from the images rather than learnt as the set-up's constant error. Training
 runs on `train.device` (CUDA when present by default).
 """
 
