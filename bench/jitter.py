@@ -50,8 +50,7 @@ def parse_jitter(text: str) -> Jitter:
 def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate) -> CorrectionNet:
     """The `finetuned` recipe's shard phase from an already pretrained model."""
     model = copy.deepcopy(base)
-    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, settings.seeds[0], pool,
-                                 estimate if settings.jitter.mirror > 0 else None)
+    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, settings.seeds[0], pool, estimate)
     W, H = model.cfg.image_width, model.cfg.image_height
     fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, settings.seeds[0]))
     return model

@@ -135,11 +135,9 @@ if "test" in frames_by_split:
     for stereo, ref, how in ((False, "scratch_mono", GD_WARM), (True, "finetuned", GD_WARM), (True, "finetuned", OTHER_WARM)):
         if ref in configs:
             ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'} ({how})")
-            row = speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS, GD_LR,
-                                              SETTINGS.sigma, how)
-            if how == GD_WARM:
-                row.method = "gradient descent"
-            speed_rows.append(row)
+            name = "gradient descent" if how == GD_WARM else f"gradient descent ({how} warm start)"
+            speed_rows.append(speed.time_gradient_descent(gd_frames, stereo, stop_loss(ref), SETTINGS.loss, warm, GD_ITERS,
+                                                          GD_LR, SETTINGS.sigma, how, name))
     speed_head = ["Mode", "Method", "Time (ms)", "Iterations", "FPS"]
     speed_table = [[r.mode, r.method, f"{r.ms[0]:.2f} ± {r.ms[1]:.2f}", f"{r.iterations[0]:.1f} ± {r.iterations[1]:.1f}",
                     f"{r.fps[0]:.2f} ± {r.fps[1]:.2f}"] for r in speed_rows]

@@ -148,3 +148,21 @@ def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
     assert model.cfg.dim == 32
     curves = read_config(ws / "data/models/finetuned")["curves"]
     assert len(curves["pretrain"]["train"]) == 2 and len(curves["finetune"]["train"]) == 1
+
+
+def test_the_paper_worded_warm_start_names_its_rows_and_a_bad_one_is_refused(workspace, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace, ws, symlinks=True)
+    base = [a for s in SETTINGS if not s.startswith("evaluate.gradient_descent") for a in ("-S", s)]
+    r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
+                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: estimate}")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    speed = json.loads((ws / "data/reports/table3_speed.json").read_text())["rows"]
+    names = [(s["mode"], s["method"]) for s in speed]
+    assert len(set(names)) == len(names)  # one row per mode and method
+    assert ("Stereo", "gradient descent") in names and ("Stereo", "gradient descent (correction warm start)") in names
+    assert "warm-started from the previous correction" in json.dumps(json.loads((ws / "data/reports/targets.json").read_text()))
+    r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
+                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: previous}")
+    assert r.returncode != 0
+    assert "evaluate.gradient_descent.warm_start: 'previous' is not one of correction, estimate" in r.stdout + r.stderr

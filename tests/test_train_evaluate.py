@@ -576,7 +576,7 @@ def test_gradient_descent_warm_starts_from_the_previous_estimate_or_carries_the_
         assert not np.allclose(frames.T_obs[rows], frames.T_obs[first], atol=1e-4)  # they do move
     # carried: theta_obs plus the previous correction (zero here)
     assert np.allclose(carried.T, frames.T_obs, atol=1e-6)
-    with pytest.raises(ValueError, match="warm start must be one of estimate, correction"):
+    with pytest.raises(ValueError, match="warm start must be one of correction, estimate"):
         gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5, warm="previous")
 
 

@@ -122,25 +122,21 @@ def registration_estimate(frames: FrameSet, width: int, height: int, weights: Lo
     Returns:
         (N, 10) per frame of `frames`: its trajectory's estimate, zero but for theta[0:3].
     """
-    out = np.zeros((len(frames), 10))
-    picks, owners = [], []
-    for name in frames.trajectories():
-        rows = np.flatnonzero(frames.trajectory == name)
-        picks.append(rows[np.unique(np.linspace(0, len(rows) - 1, min(per_trajectory, len(rows))).round().astype(int))])
-        owners.append(rows)
+    owners = [np.flatnonzero(frames.trajectory == name) for name in frames.trajectories()]
+    picks = [rows[np.unique(np.linspace(0, len(rows) - 1, min(per_trajectory, len(rows))).round().astype(int))]
+             for rows in owners]
     chosen = np.concatenate(picks)
-    by_row = {}
+    delta = np.zeros((len(frames), 3))  # theta - theta_obs of the chosen rows
     for calib in sorted(set(frames.calib_set[chosen].tolist())):
         rows = chosen[frames.calib_set[chosen] == calib]
         b = frames.batch(rows, width, height)
-        ref = ToolRender(b.masks, b.keypoints, b.lines)
-        r = refine_pose(b.theta_obs, ref, b.camera, ("left", "right"), weights, iterations=iterations, lr=lr, sigma=sigma,
-                        cosine=False, keypoint_weights=b.keypoint_weights, lines_valid=b.lines_valid,
-                        feature_camera=b.feature_camera)
-        for row, d in zip(rows, (r.theta - b.theta_obs).detach().double().numpy()):
-            by_row[int(row)] = d
+        r = refine_pose(b.theta_obs, ToolRender(b.masks, b.keypoints, b.lines), b.camera, ("left", "right"), weights,
+                        iterations=iterations, lr=lr, sigma=sigma, cosine=False, keypoint_weights=b.keypoint_weights,
+                        lines_valid=b.lines_valid, feature_camera=b.feature_camera)
+        delta[rows] = (r.theta - b.theta_obs)[:, 0:3].detach().double().numpy()
+    out = np.zeros((len(frames), 10))
     for pick, rows in zip(picks, owners):
-        out[rows, 0:3] = np.median(np.stack([by_row[int(i)] for i in pick]), axis=0)[0:3]
+        out[rows, 0:3] = np.median(delta[pick], axis=0)
     return out
 
 

@@ -19,21 +19,21 @@ from dvrkds.render.tool_render import ToolRender, render_theta_split
 #: Optimisation unit of each theta component (m for translations, rad otherwise).
 THETA_STEP_SCALE = (1e-3, 1e-3, 1e-3) + (2e-2,) * 7
 #: How a frame's optimisation starts from the previous frame's result (`warm_start`).
-WARM_STARTS = ("estimate", "correction")
+WARM_STARTS = ("correction", "estimate")
 
 
 def warm_start(theta_obs: torch.Tensor, previous_hat: torch.Tensor | None, previous_obs: torch.Tensor | None,
-               how: str = "estimate") -> torch.Tensor:
+               how: str = "correction") -> torch.Tensor:
     """The start of a frame's optimisation, (B, 10).
 
     Args:
         theta_obs: (B, 10) this frame's robot estimate.
         previous_hat, previous_obs: (B, 10) the previous frame's result and robot estimate, or None
             for a trajectory's first frame (which starts at theta_obs).
-        how: "estimate", the paper's baseline: start at the previous frame's estimate itself (so the
-            optimiser has to follow the robot's motion since); "correction": carry the previous
-            frame's correction along with the robot's own motion, theta_obs + (previous_hat -
-            previous_obs), a stronger start when the error changes slowly.
+        how: "correction": carry the previous frame's correction along with the robot's own
+            motion, theta_obs + (previous_hat - previous_obs), a strong start when the error changes
+            slowly; "estimate", as the paper words its baseline: start at the previous frame's
+            estimate itself (so the optimiser has to follow the robot's motion since).
     """
     if how not in WARM_STARTS:
         raise ValueError(f"warm start must be one of {', '.join(WARM_STARTS)}, not {how!r}")
