@@ -61,8 +61,9 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
 evaluate:
   splits: [test, novel]
   batch_size: 64
-  # Adam on the training loss; stops at the network's mean validation loss; warm_start: correction (theta_obs +
-  # the previous frame's correction) | estimate (the paper's words: from the previous frame's estimate itself,
-  # which leaves the robot's motion since to the optimiser; table3_speed times it too)
-  gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: correction}
+  # Adam on the training loss; stops at the network's mean validation loss; warm_start: estimate (the paper's:
+  # from the previous frame's estimate itself, which leaves the robot's motion since to the optimiser) |
+  # correction (theta_obs + the previous frame's correction); the other start is evaluated and timed beside it
+  # (gradient_descent_<other> in the tables)
+  gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate}
   speed: {warmup: 100, frames: 600, gd_frames: 150}  # batch 1 (the paper: 1800 and 1800; see README for the full benchmark)

@@ -62,6 +62,7 @@ def main() -> None:
     ap.add_argument("--jitter", action="append", default=[], help="tx,ty,tz:rot_deg:fraction[@replay] or -[@replay] (repeatable)")
     ap.add_argument("--set", action="append", default=[], help="train.KEY=YAML override (without 'train.')")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--skip-plain", action="store_true", help="leave out the plain fine-tune (no jitter)")
     ap.add_argument("--pretrained", type=Path, default=None, help="keep (or reuse) the pretrained model in this folder")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -100,7 +101,7 @@ def main() -> None:
         t1 = time.perf_counter()
         estimate = registration_estimate(split["train"], cfg.image_width, cfg.image_height, settings.loss, settings.sigma)
         print(f"registration estimate in {time.perf_counter() - t1:.0f} s", flush=True)
-    variants = [("pretrained only", None, 0.0), ("no jitter", Jitter(), 0.0)]
+    variants = [("pretrained only", None, 0.0)] + ([] if args.skip_plain else [("no jitter", Jitter(), 0.0)])
     variants += [(f"{j} replay {r}", parse_jitter(j) if j != "-" else Jitter(), float(r))
                  for j, r in (v.split("@") if "@" in v else (v, "0") for v in args.jitter)]
     rows = []

@@ -41,11 +41,12 @@ OUT = ctx.out("data/reports")
 (OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD = dict(EV.get("gradient_descent") or {})
 GD_ITERS, GD_LR = int(GD.get("max_iterations", 100)), float(GD.get("lr", 0.3))
-GD_WARM = str(GD.get("warm_start", "correction"))
+GD_WARM = str(GD.get("warm_start", "estimate"))
 if GD_WARM not in WARM_STARTS:
     raise InputError(f"params.yaml evaluate.gradient_descent.warm_start: {GD_WARM!r} is not one of {', '.join(WARM_STARTS)} "
                      f"(correction: theta_obs + the previous frame's correction; estimate: the previous frame's estimate)")
 OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
+GD_OTHER = f"gradient_descent_{OTHER_WARM}"  # the baseline with the other warm start, beside it in the tables
 SP = dict(EV.get("speed") or {})
 BATCH = int(EV.get("batch_size", 64))
 
@@ -64,9 +65,9 @@ def stop_loss(method):
 
 
 all_metrics, summaries, preds_by_split, frames_by_split = {}, {}, {}, {}
-ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradient_descent", "ablation_no_masks",
+ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradient_descent", GD_OTHER, "ablation_no_masks",
                  "ablation_no_keypoints", "ablation_no_edges"],
-        "novel": ["uncorrected", "finetuned", "gradient_descent", "novel_fewshot"]}
+        "novel": ["uncorrected", "finetuned", "gradient_descent", GD_OTHER, "novel_fewshot"]}
 for split in EV.get("splits", ["test", "novel"]):
     try:
         frames = load_frames(SHARDS, split, W, H)
@@ -78,11 +79,12 @@ for split in EV.get("splits", ["test", "novel"]):
         continue
     preds = {"uncorrected": report.uncorrected(frames)}
     for method in ROWS[split][1:]:
-        if method == "gradient_descent":
-            print(f"evaluate: {split}: gradient descent (stereo, warm start from the previous frame's {GD_WARM}, stop at the "
+        if method in ("gradient_descent", GD_OTHER):
+            how = GD_WARM if method == "gradient_descent" else OTHER_WARM
+            print(f"evaluate: {split}: {method} (stereo, warm start from the previous frame's {how}, stop at the "
                   f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations)", flush=True)
             preds[method] = report.gradient_descent(frames, True, W, H, SETTINGS.loss, stop_loss("finetuned"), GD_ITERS, GD_LR,
-                                                    SETTINGS.sigma, progress(f"{split} gradient descent"), warm=GD_WARM)
+                                                    SETTINGS.sigma, progress(f"{split} {method}"), warm=how)
         elif method in models:
             preds[method] = report.network(models[method], frames, BATCH, SETTINGS.sigma, progress(f"{split} {method}"))
     for method, p in preds.items():
@@ -176,6 +178,10 @@ ft, gd = stat("test", "finetuned", "rmse_euclidean"), stat("test", "gradient_des
 check("test: Euclidean RMSE finetuned / gradient descent", None if ft is None or gd is None else ft / gd, "<= 1",
       lambda v: v <= 1, "6.33 / 6.70 (norm)")
 nf, gf = fps("Stereo", "network"), fps("Stereo", "gradient descent")
+go = stat("test", GD_OTHER, "rmse_euclidean")
+checks.append({"figure": f"test: Euclidean RMSE finetuned / gradient descent warm-started from the previous {OTHER_WARM} "
+                         f"(not a target)", "measured": None if ft is None or go is None else ft / go, "target": "-",
+               "met": None, "paper": "-"})
 check("stereo FPS network / gradient descent", None if nf is None or gf is None else nf / gf, ">= 10", lambda v: v >= 10,
       "21.45 / 2.72 = 7.9")
 check("stereo network FPS, batch 1, CPU", nf, ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")

@@ -69,7 +69,7 @@ def test_predictions_match_the_shards_and_the_metrics(workspace):
     reports = workspace / "data/reports"
     truth = _shards(workspace, "test")
     files = sorted(p.stem for p in (reports / "predictions/test").glob("*.parquet"))
-    assert files == ["finetuned", "gradient_descent", "scratch_mono", "uncorrected"]
+    assert files == ["finetuned", "gradient_descent", "gradient_descent_correction", "scratch_mono", "uncorrected"]
     metrics = json.loads((reports / "metrics.json").read_text())["test"]
     for method in files:
         t = pq.read_table(reports / "predictions/test" / f"{method}.parquet")
@@ -82,7 +82,7 @@ def test_predictions_match_the_shards_and_the_metrics(workspace):
         if method == "uncorrected":
             np.testing.assert_allclose(T, truth["T_cam_eef_obs"], atol=1e-12)
             assert (iters == 0).all()
-        elif method == "gradient_descent":
+        elif method.startswith("gradient_descent"):
             assert (iters >= 0).all() and (iters <= 5).all()  # (a tiny model's validation loss: often met at the start)
         else:
             assert (iters == 1).all()
@@ -100,18 +100,19 @@ def test_tables_plots_and_targets(workspace):
             assert (reports / f"{name}.{ext}").stat().st_size > 0
     md = (reports / "table1_translation.md").read_text()
     assert "| finetuned | RMSE (mm)" in md and "| gradient_descent | Error reduction" in md
+    assert "| gradient_descent_correction | RMSE (mm)" in md  # the other warm start, beside the paper's
     speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
     assert {(r["mode"], r["method"]) for r in speed} == {("Mono", "network"), ("Stereo", "network"),
                                                          ("Mono", "gradient descent"), ("Stereo", "gradient descent"),
-                                                         ("Stereo", "gradient descent (estimate warm start)")}
+                                                         ("Stereo", "gradient descent (correction warm start)")}
     assert all(r["fps_mean"] > 0 for r in speed)
     targets = json.loads((reports / "targets.json").read_text())
-    assert len(targets) == 8 and all(t["measured"] is not None for t in targets)
-    assert sum(t["met"] is None for t in targets) == 1  # the other warm start's ratio: for comparison, not a target
+    assert len(targets) == 9 and all(t["measured"] is not None for t in targets)
+    assert sum(t["met"] is None for t in targets) == 2  # the other warm start's ratios: for comparison, not targets
     for png in ("loss_curves", "test_trajectory", "error_densities", "outlines"):
         assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [
-        "finetuned", "gradient_descent", "novel_fewshot", "uncorrected"]
+        "finetuned", "gradient_descent", "gradient_descent_correction", "novel_fewshot", "uncorrected"]
 
 
 def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
@@ -150,18 +151,20 @@ def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
     assert len(curves["pretrain"]["train"]) == 2 and len(curves["finetune"]["train"]) == 1
 
 
-def test_the_paper_worded_warm_start_names_its_rows_and_a_bad_one_is_refused(workspace, tmp_path):
+def test_the_other_warm_start_names_its_rows_and_a_bad_one_is_refused(workspace, tmp_path):
     ws = tmp_path / "ws"
     shutil.copytree(workspace, ws, symlinks=True)
     base = [a for s in SETTINGS if not s.startswith("evaluate.gradient_descent") for a in ("-S", s)]
     r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
-                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: estimate}")
+                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: correction}")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     speed = json.loads((ws / "data/reports/table3_speed.json").read_text())["rows"]
     names = [(s["mode"], s["method"]) for s in speed]
     assert len(set(names)) == len(names)  # one row per mode and method
-    assert ("Stereo", "gradient descent") in names and ("Stereo", "gradient descent (correction warm start)") in names
-    assert "warm-started from the previous correction" in json.dumps(json.loads((ws / "data/reports/targets.json").read_text()))
+    assert ("Stereo", "gradient descent") in names and ("Stereo", "gradient descent (estimate warm start)") in names
+    assert "warm-started from the previous estimate" in json.dumps(json.loads((ws / "data/reports/targets.json").read_text()))
+    assert (ws / "data/reports/predictions/test/gradient_descent_estimate.parquet").is_file()
+    assert "| gradient_descent_estimate | RMSE (mm)" in (ws / "data/reports/table1_translation.md").read_text()
     r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
                    "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: previous}")
     assert r.returncode != 0

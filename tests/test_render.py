@@ -191,3 +191,27 @@ def test_gradient_descent_recovers_a_perturbed_pose(scene):
     assert float((T_start[:3, 3] - T_true[:3, 3]).norm()) > 0.002  # the start was really off
     assert float((T_hat[:3, 3] - T_true[:3, 3]).norm()) <= 0.0005
     assert math.degrees(float(rotation_angle(T_hat[:3, :3].T @ T_true[:3, :3]))) <= 1.0
+
+
+def test_refine_pose_renders_only_the_frames_still_going(scene, monkeypatch):
+    """A frame that met the stop loss is no longer rendered, and the others' results do not depend on it."""
+    import dvrkds.correction.gradient_descent as gd
+
+    cam = scene.camera.scaled(0.25)
+    theta_true = _theta(scene, torch.float32)[0]
+    reference = render_theta(theta_true[None], cam)
+    reference.silhouettes = torch.as_tensor(scene.masks(camera=cam) > 0, dtype=torch.float32)
+    off = theta_true.clone()
+    off[:3] += torch.tensor([0.002, -0.003, 0.004])
+    batch = type(reference)(*(torch.cat([t, t]) for t in (reference.silhouettes, reference.keypoints, reference.lines)))
+    stop = 1.05 * float(refine_pose(theta_true[None], reference, cam, iterations=0).loss[0])
+    sizes: list[int] = []
+    real = gd.render_theta_split
+    monkeypatch.setattr(gd, "render_theta_split", lambda theta, *a: sizes.append(len(theta)) or real(theta, *a))
+    both = refine_pose(torch.stack([theta_true, off]), batch, cam, iterations=12, stop_loss=stop, cosine=False)
+    assert both.iterations[0] == 0 and both.iterations[1] > 0
+    assert sizes[0] == 2 and set(sizes[1:]) == {1}  # only the unfinished frame after the first render
+    alone = refine_pose(off[None], reference, cam, iterations=12, stop_loss=stop, cosine=False)
+    assert both.iterations[1] == alone.iterations[0]
+    torch.testing.assert_close(both.theta[1], alone.theta[0])
+    torch.testing.assert_close(both.theta[0], theta_true)

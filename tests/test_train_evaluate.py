@@ -564,8 +564,8 @@ def test_a_foreign_safetensors_file_is_not_taken_for_a_training_state(tmp_path):
 def test_gradient_descent_warm_starts_from_the_previous_estimate_or_carries_the_correction(scene):
     frames, _, _ = _gd_frames(scene)
     # A stop loss every frame meets at once: each frame keeps its start.
-    paper = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5, warm="estimate")
-    carried = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5)  # the default
+    paper = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5)  # the default
+    carried = gradient_descent(frames, True, 96, 72, WEIGHTS, stop_loss=1e9, max_iterations=5, warm="correction")
     assert not paper.iterations.any() and not carried.iterations.any()
     # the paper's: the previous frame's estimate itself, so every frame keeps its trajectory's first
     # theta_obs (the robot's motion since is left to the optimiser)

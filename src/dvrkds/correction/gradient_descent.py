@@ -23,17 +23,17 @@ WARM_STARTS = ("correction", "estimate")
 
 
 def warm_start(theta_obs: torch.Tensor, previous_hat: torch.Tensor | None, previous_obs: torch.Tensor | None,
-               how: str = "correction") -> torch.Tensor:
+               how: str = "estimate") -> torch.Tensor:
     """The start of a frame's optimisation, (B, 10).
 
     Args:
         theta_obs: (B, 10) this frame's robot estimate.
         previous_hat, previous_obs: (B, 10) the previous frame's result and robot estimate, or None
             for a trajectory's first frame (which starts at theta_obs).
-        how: "correction": carry the previous frame's correction along with the robot's own
-            motion, theta_obs + (previous_hat - previous_obs), a strong start when the error changes
-            slowly; "estimate", as the paper words its baseline: start at the previous frame's
-            estimate itself (so the optimiser has to follow the robot's motion since).
+        how: "estimate", the paper's baseline: start at the previous frame's estimate itself (so
+            the optimiser has to follow the robot's motion since); "correction": carry the previous
+            frame's correction along with the robot's own motion, theta_obs + (previous_hat -
+            previous_obs), a stronger start when the error changes slowly.
     """
     if how not in WARM_STARTS:
         raise ValueError(f"warm start must be one of {', '.join(WARM_STARTS)}, not {how!r}")
@@ -47,12 +47,17 @@ def warm_start(theta_obs: torch.Tensor, previous_hat: torch.Tensor | None, previ
 @dataclass
 class RefineResult:
     """theta (B, 10) at the end (or when each sample met the stop loss), iterations (B,) used,
-    loss (B,) at that point, and history: the mean loss per iteration."""
+    loss (B,) at that point, and history: the mean loss per iteration of the samples still going."""
 
     theta: torch.Tensor
     iterations: torch.Tensor
     loss: torch.Tensor
     history: list[float]
+
+
+def _rows(render: ToolRender, rows: torch.Tensor) -> ToolRender:
+    """The samples `rows` (R,) of a batch's render."""
+    return ToolRender(None if render.silhouettes is None else render.silhouettes[rows], render.keypoints[rows], render.lines[rows])
 
 
 def refine_pose(
@@ -85,9 +90,10 @@ def refine_pose(
         RefineResult.
     """
     B = theta_init.shape[0]
-    scale = torch.tensor(THETA_STEP_SCALE, dtype=theta_init.dtype, device=theta_init.device)
+    device = theta_init.device
+    scale = torch.tensor(THETA_STEP_SCALE, dtype=theta_init.dtype, device=device)
     start = theta_init.detach()
-    z = torch.zeros(B, THETA_DIM, dtype=theta_init.dtype, device=theta_init.device, requires_grad=True)
+    z = torch.zeros(B, THETA_DIM, dtype=theta_init.dtype, device=device, requires_grad=True)
     opt = torch.optim.Adam([z], lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(iterations, 1), eta_min=lr * 0.01) if cosine else None
     best_theta = start.clone()
@@ -96,21 +102,27 @@ def refine_pose(
     active = torch.ones(B, dtype=torch.bool)
     history: list[float] = []
     for it in range(iterations + 1):
-        theta = start + scale * z
-        loss = total_loss(render_theta_split(theta, camera, feature_camera, sides, sigma), reference, weights, keypoint_weights, lines_valid)
+        # only the frames still optimised are rendered: a batch costs what its unfinished frames do
+        rows = torch.arange(B) if bool(active.all()) else torch.nonzero(active).squeeze(1)
+        on = rows.to(device)
+        theta = start[on] + scale * z[on]
+        loss = total_loss(render_theta_split(theta, camera, feature_camera, sides, sigma), _rows(reference, on), weights,
+                          None if keypoint_weights is None else keypoint_weights[on],
+                          None if lines_valid is None else lines_valid[on])
         history.append(float(loss.detach().mean()))
         with torch.no_grad():
             current = loss.detach().cpu()
-            best_theta[active] = theta.detach()[active]
-            final_loss[active] = current[active]
+            best_theta[on] = theta.detach()
+            final_loss[rows] = current
+            going = torch.ones(len(rows), dtype=torch.bool)
             if stop_loss is not None:
-                done = active & (current <= stop_loss)
-                used[done] = it
-                active &= ~done
+                going = current > stop_loss
+                used[rows[~going]] = it
+                active[rows[~going]] = False
         if it == iterations or not bool(active.any()):
             break
         opt.zero_grad()
-        (loss * active.to(loss)).sum().backward()
+        (loss * going.to(loss)).sum().backward()
         opt.step()
         if sched is not None:
             sched.step()

@@ -81,10 +81,10 @@ def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: Loss
 
 def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, weights: LossWeights, stop_loss: float,
                      max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
-                     progress: Callable[[int, int], None] | None = None, warm: str = "correction") -> Prediction:
+                     progress: Callable[[int, int], None] | None = None, warm: str = "estimate") -> Prediction:
     """The per-frame baseline (paper II.G): Adam on the training loss over theta, each frame
     warm-started from the previous frame's result (`dvrkds.correction.gradient_descent.warm_start`:
-    "correction", or "estimate" as the paper words it), the first frame of a trajectory from theta_obs,
+    "estimate", the paper's, or "correction"), the first frame of a trajectory from theta_obs,
     stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`. The
     trajectories advance in lockstep, one frame each per step, as one batch (each frame still
     stops on its own)."""

@@ -80,7 +80,7 @@ def time_network(model: CorrectionNet, frames: list[FrameBatch], warmup: int = 1
 
 def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: float, weights: LossWeights,
                           warmup: int = 100, max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
-                          warm: str = "correction", method: str = "gradient descent") -> SpeedRow:
+                          warm: str = "estimate", method: str = "gradient descent") -> SpeedRow:
     """Per-frame gradient descent warm-started from the previous frame's result
     (`dvrkds.correction.gradient_descent.warm_start`, the first frame from theta_obs), stopping at
     `stop_loss` or `max_iterations`, as `dvrkds.evaluation.report.gradient_descent`."""
