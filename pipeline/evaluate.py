@@ -30,8 +30,10 @@ from dvrkds.evaluation import plots, report, speed, tables
 from dvrkds.kinematics.parametrization import theta_to_frames
 from dvrkds.render.tool_render import hard_masks
 from dvrkds.stages.context import StageContext
+from dvrkds.vision.parallel import start_pool, stop_pool
 
 ctx = StageContext.from_env()
+start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
 EV = ctx.param("evaluate", {}) or {}
 SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
 torch.set_num_threads(int((ctx.param("train", {}) or {}).get("threads") or max(1, ctx.jobs)))
@@ -247,3 +249,4 @@ if "test" in frames_by_split:  # paper Fig. 1: outlines over a rectified image
              "corrected": hard_masks(theta_to_frames(theta_hat), cam, ("left",))[0, 0]}
     plots.outline_overlay(image, masks, OUT / "plots" / "outlines.png")
 print("evaluate: " + "; ".join(f"{c['figure']}: {fmt(c['measured'])} (target {c['target']})" for c in checks), flush=True)
+stop_pool()

@@ -12,6 +12,7 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import yaml
 
 from test_labels_common import ROOT, campaign_workspace, run_dvrkds, simulate
 
@@ -121,8 +122,6 @@ def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
     import subprocess
     import sys
 
-    import yaml
-
     from dvrkds.correction.checkpoint import load_model, read_config
 
     ws = tmp_path / "ddp"
@@ -169,3 +168,32 @@ def test_the_other_warm_start_names_its_rows_and_a_bad_one_is_refused(workspace,
                    "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, warm_start: previous}")
     assert r.returncode != 0
     assert "evaluate.gradient_descent.warm_start: 'previous' is not one of correction, estimate" in r.stdout + r.stderr
+
+
+def test_the_stage_pool_refines_each_frame_from_its_own_trajectory(workspace):
+    """The evaluate stage spreads gradient descent's trajectories over its -j 2 worker processes;
+    each frame of the parquet is what the optimisation gives here, frame after frame along its own
+    trajectory from the previous frame's estimate."""
+    from dvrkds.correction.checkpoint import read_config
+    from dvrkds.correction.data import load_frames
+    from dvrkds.correction.recipes import TrainSettings
+    from dvrkds.evaluation.report import from_theta, refine_batch
+
+    s = TrainSettings.from_params(yaml.safe_load((workspace / "params.yaml").read_text())["train"])
+    frames = load_frames(workspace / "data/shards", "test", 48, 36)
+    stop = read_config(workspace / "data/models/finetuned")["best_validation_loss"]
+    theta, iters = np.empty((len(frames), 10)), np.zeros(len(frames), np.int64)
+    for t in frames.trajectories():
+        rows = np.flatnonzero(frames.trajectory == t)
+        start = None
+        for row in rows[np.argsort(frames.frame_index[rows])]:
+            b = frames.batch(np.array([row]), 48, 36)
+            r = refine_batch(b, b.theta_obs.double() if start is None else start, True, s.loss, stop, 5, 0.3, s.sigma)
+            start = r.theta.detach().double()
+            theta[row], iters[row] = start[0].numpy(), int(r.iterations[0])
+    assert len(frames.trajectories()) >= 2 and iters.max() > 0  # more than one worker's share, and some descent
+    t = pq.read_table(workspace / "data/reports/predictions/test/gradient_descent.parquet")
+    assert (np.array(t.column("trajectory").to_pylist()) == frames.trajectory).all()
+    assert (t.column("iterations").to_numpy() == iters).all()
+    np.testing.assert_allclose(np.array(t.column("T_cam_eef_hat").to_pylist()).reshape(-1, 4, 4), from_theta(theta, iters).T,
+                               atol=1e-5)

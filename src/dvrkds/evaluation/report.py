@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 import torch
 
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.gradient_descent import RefineResult, refine_pose, warm_start
+from dvrkds.correction.gradient_descent import WARM_STARTS, RefineResult, refine_pose, warm_start
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
 from dvrkds.correction.training import FrameBatch, predict
@@ -79,38 +79,66 @@ def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: Loss
                        lines_valid=None if b.lines_valid is None else b.lines_valid[:, :C], feature_camera=b.feature_camera)
 
 
+def _refine_trajectory(task: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The baseline over one trajectory's frames (a FrameSet of one trajectory and calibration set),
+    frame after frame: (rows of the task, theta (n, 10), iterations (n,)) in frame order."""
+    frames, rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma, warm, threads = task
+    if threads:
+        torch.set_num_threads(threads)
+    order = np.argsort(frames.frame_index, kind="stable")
+    theta = np.empty((len(frames), 10))
+    iters = np.zeros(len(frames), np.int64)
+    previous: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)  # (theta_hat, theta_obs)
+    for k in order:
+        b = frames.batch(np.array([k]), width, height)
+        obs = b.theta_obs.double()
+        r = refine_batch(b, warm_start(obs, *previous, how=warm), stereo, weights, stop_loss, max_iterations, lr, sigma)
+        est = r.theta.detach().double()
+        theta[k], iters[k] = est[0].numpy(), int(r.iterations[0])
+        previous = (est, obs)
+    return rows, theta, iters
+
+
 def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, weights: LossWeights, stop_loss: float,
                      max_iterations: int = 100, lr: float = 0.3, sigma: float = 1.0,
                      progress: Callable[[int, int], None] | None = None, warm: str = "estimate") -> Prediction:
     """The per-frame baseline (paper II.G): Adam on the training loss over theta, each frame
     warm-started from the previous frame's result (`dvrkds.correction.gradient_descent.warm_start`:
     "estimate", the paper's, or "correction"), the first frame of a trajectory from theta_obs,
-    stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`. The
-    trajectories advance in lockstep, one frame each per step, as one batch (each frame still
-    stops on its own)."""
+    stopping at `stop_loss` (the network's mean validation loss) or `max_iterations`.
+
+    Frames are refined one at a time, trajectory after trajectory, as a robot would run it
+    (batching the trajectories in lockstep made every step wait for its slowest frame: from the
+    previous estimate, the full benchmark's 10 test trajectories took over 20 minutes so, measured).
+    When the stage has started its process pool (`dvrkds.vision.parallel.start_pool`), the
+    trajectories are spread over its workers, one torch thread each (a batch-1 optimisation gains
+    little from a second thread: two processes on two cores refine 1.7x the frames per second of
+    one process with two threads, measured)."""
+    from dvrkds.vision import parallel
+
+    if warm not in WARM_STARTS:
+        raise ValueError(f"warm start must be one of {', '.join(WARM_STARTS)}, not {warm!r}")
+    tasks = []
+    for name in sorted(set(frames.calib_set.tolist())):
+        for t in frames.trajectories():
+            rows = np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name))
+            if len(rows):
+                tasks.append((frames.subset(rows), rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma,
+                              warm, 1 if parallel.pool_started() else 0))
+    tasks.sort(key=lambda task: -len(task[1]))  # the longest first, so that the workers finish together
     theta = np.empty((len(frames), 10))
     iters = np.zeros(len(frames), np.int64)
     done = 0
-    for name in sorted(set(frames.calib_set.tolist())):
-        rows_of = [np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name)) for t in frames.trajectories()]
-        rows_of = [r[np.argsort(frames.frame_index[r], kind="stable")] for r in rows_of if len(r)]
-        previous: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(rows_of)  # (theta_hat, theta_obs)
-        for step in range(max((len(r) for r in rows_of), default=0)):
-            live = [j for j, r in enumerate(rows_of) if step < len(r)]
-            rows = np.array([rows_of[j][step] for j in live])
-            b = frames.batch(rows, width, height)
-            obs = b.theta_obs.double()
-            start = torch.stack([warm_start(obs[k:k + 1], *(previous[j] or (None, None)), how=warm)[0]
-                                 for k, j in enumerate(live)])
-            r = refine_batch(b, start, stereo, weights, stop_loss, max_iterations, lr, sigma)
-            est = r.theta.detach().double()
-            theta[rows] = est.numpy()
-            iters[rows] = r.iterations.numpy()
-            for k, j in enumerate(live):
-                previous[j] = (est[k:k + 1], obs[k:k + 1])
+
+    def collect(results) -> None:
+        nonlocal done
+        for rows, th, it in results:
+            theta[rows], iters[rows] = th, it
             done += len(rows)
             if progress:
                 progress(done, len(frames))
+
+    collect(parallel.map_chunks(_refine_trajectory, tasks))
     return from_theta(theta, iters)
 
 

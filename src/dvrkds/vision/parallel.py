@@ -1,4 +1,5 @@
-"""Process pools for the per-frame stages (rectify, segment, features).
+"""Process pools for the per-frame stages (rectify, segment, features), and for the evaluate
+stage's gradient descent (one trajectory per task, `dvrkds.evaluation.report.gradient_descent`).
 
 A stage with fewer stale trajectories than `-j` runs its trajectories one after another, each
 spread over `jobs` worker processes by frame chunks (`map_chunks`); with more, each trajectory
@@ -33,6 +34,10 @@ def start_pool(jobs: int) -> None:
         import multiprocessing as mp
 
         _POOL = mp.get_context("fork").Pool(jobs)
+
+
+def pool_started() -> bool:
+    return _POOL is not None
 
 
 def stop_pool() -> None:
