@@ -64,6 +64,7 @@ evaluate:
   # Adam on the training loss; stops at the network's mean validation loss; warm_start: estimate (the paper's:
   # from the previous frame's estimate itself, which leaves the robot's motion since to the optimiser) |
   # correction (theta_obs + the previous frame's correction); the other start is evaluated and timed beside it
-  # (gradient_descent_<other> in the tables)
+  # (gradient_descent_<other> in the predictions and accuracy tables, "gradient descent (<other> warm start)" in
+  # table3_speed)
   gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate}
   speed: {warmup: 100, frames: 600, gd_frames: 150}  # batch 1 (the paper: 1800 and 1800; see README for the full benchmark)

@@ -30,17 +30,10 @@ from dvrkds.evaluation import plots, report, speed, tables
 from dvrkds.kinematics.parametrization import theta_to_frames
 from dvrkds.render.tool_render import hard_masks
 from dvrkds.stages.context import StageContext
-from dvrkds.vision.parallel import start_pool, stop_pool
+from dvrkds.vision.parallel import pool_started, start_pool, stop_pool
 
 ctx = StageContext.from_env()
-start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
 EV = ctx.param("evaluate", {}) or {}
-SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
-torch.set_num_threads(int((ctx.param("train", {}) or {}).get("threads") or max(1, ctx.jobs)))
-W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
-SHARDS, MODELS = ctx.root / "data/shards", ctx.root / "data/models"
-OUT = ctx.out("data/reports")
-(OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD = dict(EV.get("gradient_descent") or {})
 GD_ITERS, GD_LR = int(GD.get("max_iterations", 100)), float(GD.get("lr", 0.3))
 GD_WARM = str(GD.get("warm_start", "estimate"))
@@ -48,6 +41,13 @@ if GD_WARM not in WARM_STARTS:
     raise InputError(f"params.yaml evaluate.gradient_descent.warm_start: {GD_WARM!r} is not one of {', '.join(WARM_STARTS)} "
                      f"(correction: theta_obs + the previous frame's correction; estimate: the previous frame's estimate)")
 OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
+start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
+SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
+torch.set_num_threads(int((ctx.param("train", {}) or {}).get("threads") or max(1, ctx.jobs)))
+W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
+SHARDS, MODELS = ctx.root / "data/shards", ctx.root / "data/models"
+OUT = ctx.out("data/reports")
+(OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD_OTHER = f"gradient_descent_{OTHER_WARM}"  # the baseline with the other warm start, beside it in the tables
 SP = dict(EV.get("speed") or {})
 BATCH = int(EV.get("batch_size", 64))
@@ -84,7 +84,8 @@ for split in EV.get("splits", ["test", "novel"]):
         if method in ("gradient_descent", GD_OTHER):
             how = GD_WARM if method == "gradient_descent" else OTHER_WARM
             print(f"evaluate: {split}: {method} (stereo, warm start from the previous frame's {how}, stop at the "
-                  f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations)", flush=True)
+                  f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations; "
+                  f"{f'trajectories over {ctx.jobs} worker processes' if pool_started() else 'in this process'})", flush=True)
             preds[method] = report.gradient_descent(frames, True, W, H, SETTINGS.loss, stop_loss("finetuned"), GD_ITERS, GD_LR,
                                                     SETTINGS.sigma, progress(f"{split} {method}"), warm=how)
         elif method in models:

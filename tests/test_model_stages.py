@@ -174,23 +174,32 @@ def test_the_stage_pool_refines_each_frame_from_its_own_trajectory(workspace):
     """The evaluate stage spreads gradient descent's trajectories over its -j 2 worker processes;
     each frame of the parquet is what the optimisation gives here, frame after frame along its own
     trajectory from the previous frame's estimate."""
+    import torch
+
     from dvrkds.correction.checkpoint import read_config
     from dvrkds.correction.data import load_frames
     from dvrkds.correction.recipes import TrainSettings
     from dvrkds.evaluation.report import from_theta, refine_batch
 
+    log = (workspace / "data/logs/evaluate.log").read_text()
+    assert "test: gradient_descent (stereo" in log and "trajectories over 2 worker processes" in log
     s = TrainSettings.from_params(yaml.safe_load((workspace / "params.yaml").read_text())["train"])
     frames = load_frames(workspace / "data/shards", "test", 48, 36)
     stop = read_config(workspace / "data/models/finetuned")["best_validation_loss"]
-    theta, iters = np.empty((len(frames), 10)), np.zeros(len(frames), np.int64)
-    for t in frames.trajectories():
-        rows = np.flatnonzero(frames.trajectory == t)
-        start = None
-        for row in rows[np.argsort(frames.frame_index[rows])]:
-            b = frames.batch(np.array([row]), 48, 36)
-            r = refine_batch(b, b.theta_obs.double() if start is None else start, True, s.loss, stop, 5, 0.3, s.sigma)
-            start = r.theta.detach().double()
-            theta[row], iters[row] = start[0].numpy(), int(r.iterations[0])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as a worker: the same sums, so the same stop-loss decisions
+    try:
+        theta, iters = np.empty((len(frames), 10)), np.zeros(len(frames), np.int64)
+        for t in frames.trajectories():
+            rows = np.flatnonzero(frames.trajectory == t)
+            start = None
+            for row in rows[np.argsort(frames.frame_index[rows])]:
+                b = frames.batch(np.array([row]), 48, 36)
+                r = refine_batch(b, b.theta_obs.double() if start is None else start, True, s.loss, stop, 5, 0.3, s.sigma)
+                start = r.theta.detach().double()
+                theta[row], iters[row] = start[0].numpy(), int(r.iterations[0])
+    finally:
+        torch.set_num_threads(threads)
     assert len(frames.trajectories()) >= 2 and iters.max() > 0  # more than one worker's share, and some descent
     t = pq.read_table(workspace / "data/reports/predictions/test/gradient_descent.parquet")
     assert (np.array(t.column("trajectory").to_pylist()) == frames.trajectory).all()

@@ -81,7 +81,7 @@ def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: Loss
 
 def _refine_trajectory(task: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The baseline over one trajectory's frames (a FrameSet of one trajectory and calibration set),
-    frame after frame: (rows of the task, theta (n, 10), iterations (n,)) in frame order."""
+    frame after frame: (rows of the task, theta (n, 10), iterations (n,)) in the order of rows."""
     frames, rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma, warm, threads = task
     if threads:
         torch.set_num_threads(threads)
@@ -138,7 +138,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
             if progress:
                 progress(done, len(frames))
 
-    collect(parallel.map_chunks(_refine_trajectory, tasks))
+    collect(parallel.map_chunks(_refine_trajectory, tasks, ordered=False))  # each result carries its rows
     return from_theta(theta, iters)
 
 

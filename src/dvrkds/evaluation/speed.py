@@ -83,7 +83,9 @@ def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: flo
                           warm: str = "estimate", method: str = "gradient descent") -> SpeedRow:
     """Per-frame gradient descent warm-started from the previous frame's result
     (`dvrkds.correction.gradient_descent.warm_start`, the first frame from theta_obs), stopping at
-    `stop_loss` or `max_iterations`, as `dvrkds.evaluation.report.gradient_descent`."""
+    `stop_loss` or `max_iterations`, as `dvrkds.evaluation.report.gradient_descent` (which
+    optimises in float64; here it runs in the frames' float32, the network's precision, its
+    faster setting)."""
     times, iters = [], []
     previous = (None, None)
     for i, f in enumerate(frames):

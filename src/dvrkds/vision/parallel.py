@@ -48,10 +48,11 @@ def stop_pool() -> None:
         _POOL = None
 
 
-def map_chunks(fn: Callable[[Any], Any], chunks: Iterable[Any]) -> Iterator[Any]:
-    """fn over chunks, results in order: in the frame pool when one was started, else here."""
+def map_chunks(fn: Callable[[Any], Any], chunks: Iterable[Any], ordered: bool = True) -> Iterator[Any]:
+    """fn over chunks, results in order (as they finish when not `ordered`): in the frame pool when
+    one was started, else here."""
     if _POOL is None:
         for c in chunks:
             yield fn(c)
         return
-    yield from _POOL.imap(fn, list(chunks))
+    yield from (_POOL.imap if ordered else _POOL.imap_unordered)(fn, list(chunks))
