@@ -42,6 +42,7 @@ if GD_WARM not in WARM_STARTS:
                      f"(correction: theta_obs + the previous frame's correction; estimate: the previous frame's estimate)")
 OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
 start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
+GD_WHERE = f"trajectories over {ctx.jobs} worker processes" if pool_started() else "in this process"
 SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
 torch.set_num_threads(int((ctx.param("train", {}) or {}).get("threads") or max(1, ctx.jobs)))
 W, H = SETTINGS.model.image_width, SETTINGS.model.image_height
@@ -84,8 +85,8 @@ for split in EV.get("splits", ["test", "novel"]):
         if method in ("gradient_descent", GD_OTHER):
             how = GD_WARM if method == "gradient_descent" else OTHER_WARM
             print(f"evaluate: {split}: {method} (stereo, warm start from the previous frame's {how}, stop at the "
-                  f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations; "
-                  f"{f'trajectories over {ctx.jobs} worker processes' if pool_started() else 'in this process'})", flush=True)
+                  f"finetuned model's validation loss {stop_loss('finetuned'):.4f} or {GD_ITERS} iterations; {GD_WHERE})",
+                  flush=True)
             preds[method] = report.gradient_descent(frames, True, W, H, SETTINGS.loss, stop_loss("finetuned"), GD_ITERS, GD_LR,
                                                     SETTINGS.sigma, progress(f"{split} {method}"), warm=how)
         elif method in models:

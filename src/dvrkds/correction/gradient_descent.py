@@ -103,7 +103,7 @@ def refine_pose(
     history: list[float] = []
     for it in range(iterations + 1):
         # only the frames still optimised are rendered: a batch costs what its unfinished frames do
-        rows = torch.arange(B) if bool(active.all()) else torch.nonzero(active).squeeze(1)
+        rows = torch.nonzero(active).squeeze(1)
         on = rows.to(device)
         theta = start[on] + scale * z[on]
         loss = total_loss(render_theta_split(theta, camera, feature_camera, sides, sigma), _rows(reference, on), weights,

@@ -9,6 +9,7 @@ recompute the metrics against the shards' T_cam_eef_gt.
 
 from __future__ import annotations
 
+import multiprocessing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -26,6 +27,7 @@ from dvrkds.correction.training import FrameBatch, predict
 from dvrkds.evaluation.metrics import summarize, trajectory_metrics, with_reduction
 from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.render.tool_render import ToolRender
+from dvrkds.vision import parallel
 
 
 @dataclass
@@ -82,9 +84,9 @@ def refine_batch(b: FrameBatch, start: torch.Tensor, stereo: bool, weights: Loss
 def _refine_trajectory(task: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The baseline over one trajectory's frames (a FrameSet of one trajectory and calibration set),
     frame after frame: (rows of the task, theta (n, 10), iterations (n,)) in the order of rows."""
-    frames, rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma, warm, threads = task
-    if threads:
-        torch.set_num_threads(threads)
+    frames, rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma, warm = task
+    if multiprocessing.parent_process() is not None:  # a worker of the stage's pool: one thread each
+        torch.set_num_threads(1)
     order = np.argsort(frames.frame_index, kind="stable")
     theta = np.empty((len(frames), 10))
     iters = np.zeros(len(frames), np.int64)
@@ -114,8 +116,6 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
     trajectories are spread over its workers, one torch thread each (a batch-1 optimisation gains
     little from a second thread: two processes on two cores refine 1.7x the frames per second of
     one process with two threads, measured)."""
-    from dvrkds.vision import parallel
-
     if warm not in WARM_STARTS:
         raise ValueError(f"warm start must be one of {', '.join(WARM_STARTS)}, not {warm!r}")
     tasks = []
@@ -124,7 +124,7 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
             rows = np.flatnonzero((frames.trajectory == t) & (frames.calib_set == name))
             if len(rows):
                 tasks.append((frames.subset(rows), rows, stereo, width, height, weights, stop_loss, max_iterations, lr, sigma,
-                              warm, 1 if parallel.pool_started() else 0))
+                              warm))
     tasks.sort(key=lambda task: -len(task[1]))  # the longest first, so that the workers finish together
     theta = np.empty((len(frames), 10))
     iters = np.zeros(len(frames), np.int64)
