@@ -11,8 +11,9 @@ set-up).
 
 --pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it).
 
-A variant is "tx,ty,tz:rotation_deg:fraction[:mirror]" (jitter in mm, deg, share of frames, and the
-share of frames mirrored about the registration error that gradient descent sees, train.jitter.mirror)
+A variant is "tx,ty,tz:rotation_deg:fraction[:scaled[:scale]]" (jitter in mm, deg, share of frames,
+the share of frames moved along the correction that gradient descent sees, train.jitter.scaled, and
+the multiple of that correction they then need, train.jitter.scale)
 or "-" (no jitter), optionally followed by "@R" (R synthetic pretraining batches replayed per shard batch);
 write --jitter=-@R, since a value starting with "-" reads as an option. The other training
 settings are params.yaml's `train` with the --set overrides (YAML values). Prints, per variant, the
@@ -44,15 +45,17 @@ from dvrkds.evaluation.report import network, per_trajectory, summaries, uncorre
 
 def parse_jitter(text: str) -> Jitter:
     t, r, f, *m = text.split(":")
-    return Jitter(tuple(float(x) for x in t.split(",")), float(r), float(f), float(m[0]) if m else 0.0)
+    return Jitter(tuple(float(x) for x in t.split(",")), float(r), float(f), float(m[0]) if m else 0.0,
+                  float(m[1]) if len(m) > 1 else Jitter().scale)
 
 
-def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate) -> CorrectionNet:
-    """The `finetuned` recipe's shard phase from an already pretrained model."""
+def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate, seed: int) -> CorrectionNet:
+    """The `finetuned` recipe's shard phase from an already pretrained model (shuffling, jitter and
+    dropout drawn from `seed`)."""
     model = copy.deepcopy(base)
-    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, settings.seeds[0], pool, estimate)
+    shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, seed, pool, estimate)
     W, H = model.cfg.image_width, model.cfg.image_height
-    fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, settings.seeds[0]))
+    fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, seed))
     return model
 
 
@@ -64,6 +67,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-plain", action="store_true", help="leave out the plain fine-tune (no jitter)")
     ap.add_argument("--pretrained", type=Path, default=None, help="keep (or reuse) the pretrained model in this folder")
+    ap.add_argument("--finetune-seeds", default="", help="comma-separated seeds of the fine-tunes (default: train.seeds[0]); "
+                    "each variant is fine-tuned once per seed, to show the spread that the seed alone makes")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     raw = yaml.safe_load((args.workspace / "params.yaml").read_text())["train"]
@@ -97,21 +102,24 @@ def main() -> None:
         if saved is not None:
             save_model(base, saved, {"method": "pretrained", "settings_key": key})
     estimate = None
-    if any(parse_jitter(v.split("@")[0]).mirror > 0 for v in args.jitter if not v.startswith("-")):
+    if any(parse_jitter(v.split("@")[0]).scaled > 0 for v in args.jitter if not v.startswith("-")):
         t1 = time.perf_counter()
         estimate = registration_estimate(split["train"], cfg.image_width, cfg.image_height, settings.loss, settings.sigma)
         print(f"registration estimate in {time.perf_counter() - t1:.0f} s", flush=True)
     variants = [("pretrained only", None, 0.0)] + ([] if args.skip_plain else [("no jitter", Jitter(), 0.0)])
     variants += [(f"{j} replay {r}", parse_jitter(j) if j != "-" else Jitter(), float(r))
                  for j, r in (v.split("@") if "@" in v else (v, "0") for v in args.jitter)]
+    seeds = [int(x) for x in args.finetune_seeds.split(",")] if args.finetune_seeds else [seed]
+    runs = [(*variants[0], seed)] + [(name + (f" seed {sd}" if len(seeds) > 1 else ""), j, r, sd)
+                                     for name, j, r in variants[1:] for sd in seeds]
     rows = []
-    for name, jitter, replay in variants:
+    for name, jitter, replay, ft_seed in runs:
         t1 = time.perf_counter()
         if jitter is None:
             model = base
         else:
             s = dataclasses.replace(settings, jitter=jitter, finetune=dataclasses.replace(settings.finetune, replay=replay))
-            model = finetune_from(s, base, pool, split["train"], split["validation"], estimate)
+            model = finetune_from(s, base, pool, split["train"], split["validation"], estimate, ft_seed)
         row = [name, f"{time.perf_counter() - t1:.0f}"]
         for which in ("test", "novel"):
             frames = split[which]

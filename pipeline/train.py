@@ -17,7 +17,7 @@ import torch
 
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.distributed import process_group, training_device, when_all_done, world
-from dvrkds.correction.recipes import TrainSettings, mirror_estimate, resume_key, train_method
+from dvrkds.correction.recipes import TrainSettings, correction_estimate, resume_key, train_method
 from dvrkds.errors import InputError
 from dvrkds.stages.context import StageContext
 
@@ -60,10 +60,10 @@ with process_group(cpu=DEVICE.type == "cpu"):  # gloo for CPU training, nccl acr
     methods = [m for m in SETTINGS.methods if m != "novel_fewshot"]
     if "novel_fewshot" in SETTINGS.methods and "finetuned" not in methods:
         methods.append("finetuned")  # the few-shot model starts from it
-    estimate = mirror_estimate(SETTINGS, train)  # once for every method (train.jitter.mirror)
+    estimate = correction_estimate(SETTINGS, train)  # once for every method (train.jitter.scaled)
     if estimate is not None:
         e = np.unique(estimate[:, :3], axis=0) * 1000
-        log(f"train: mirror: registration error seen in the images (gradient descent), per trajectory, "
+        log(f"train: scaled errors: the correction the images ask for (gradient descent), per trajectory, "
             f"mean {np.round(e.mean(0), 1).tolist()} mm")
     for i, method in enumerate(methods):
         ctx.progress(i, len(methods) + 1, method)

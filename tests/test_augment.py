@@ -66,9 +66,9 @@ def test_no_jitter_is_the_identity():
 def test_jitter_settings_from_params():
     d = TrainSettings().jitter
     s = TrainSettings.from_params({"jitter": {"translation_mm": [1, 2, 3], "rotation_deg": 2, "fraction": 0.25}})
-    assert s.jitter == Jitter((1.0, 2.0, 3.0), 2.0, 0.25, d.mirror)  # what is not given keeps its default
-    assert d.active and d.mirror == 0.5  # on by default, with the synthetic sampler's hand-eye spread, and mirrored
-    assert TrainSettings.from_params({"jitter": {"fraction": 0.3}}).jitter == Jitter(d.translation_mm, d.rotation_deg, 0.3, d.mirror)
+    assert s.jitter == Jitter((1.0, 2.0, 3.0), 2.0, 0.25, d.scaled, d.scale)  # what is not given keeps its default
+    assert d.active and d.scaled == 0.5 and d.scale == 3.0  # on by default, with the sampler's hand-eye spread, and scaled
+    assert TrainSettings.from_params({"jitter": {"fraction": 0.3}}).jitter == Jitter(d.translation_mm, d.rotation_deg, 0.3, d.scaled, d.scale)
     assert not TrainSettings.from_params({"jitter": {"fraction": 0}}).jitter.active
 
 
@@ -77,8 +77,8 @@ def test_jitter_settings_from_params():
     ({"translation_mm": [1, 2]}, ["train.jitter: translation_mm needs three values", "got"]),
     ({"translation_mm": [1, -2, 3]}, ["train.jitter: translation_mm needs three values >= 0"]),
     ({"translation_mm": "123"}, ["train.jitter.translation_mm: expected a list of three numbers"]),
-    ({"fraction": 1.5}, ["fraction and mirror in [0, 1]"]),
-    ({"rotation_deg": "lots"}, ["train.jitter: translation_mm must be three numbers, rotation_deg, fraction and mirror numbers"]),
+    ({"fraction": 1.5}, ["fraction and scaled in [0, 1]"]),
+    ({"rotation_deg": "lots"}, ["train.jitter: translation_mm must be three numbers, rotation_deg, fraction, scaled and scale numbers"]),
     (False, ["train.jitter: expected a mapping", "set fraction: 0"]),
     (5, ["train.jitter: expected a mapping"]),
 ])
@@ -199,49 +199,56 @@ def _frame_set(n: int = 12, trajectories: tuple[str, ...] = ("a",)):
                     T_gt=np.tile(np.eye(4), (n, 1, 1)), gt_valid=np.ones(n, bool), cameras={"seen": cam})
 
 
-def test_mirrored_frames_move_by_minus_twice_the_estimate_on_about_the_share_per_epoch():
-    from dvrkds.correction.augment import mirrored
+def test_scaled_frames_move_by_one_minus_the_scale_times_the_estimate_on_about_the_share_per_epoch():
+    from dvrkds.correction.augment import error_scaled
 
     n = 4000
     frames = _frame_set(n, ("a", "b"))
     estimate = np.zeros((n, 10))
     estimate[frames.trajectory == "a", :3] = [0.002, 0.011, -0.011]
     estimate[frames.trajectory == "b", :3] = [0.001, 0.009, -0.013]
-    epoch = mirrored(frames, estimate, 0.5, seed=3)
+    epoch = error_scaled(frames, estimate, 0.5, seed=3, scale=-1.0)
     f0, again, f1 = epoch(0), epoch(0), epoch(1)
     d = f0.theta_obs - frames.theta_obs
     moved = np.any(d != 0, axis=1)
     assert 0.46 < moved.mean() < 0.54
-    assert np.allclose(d[moved], -2 * estimate[moved], atol=1e-6) and not d[~moved].any()
+    assert np.allclose(d[moved], 2 * estimate[moved], atol=1e-6) and not d[~moved].any()  # past the truth: mirrored
+    tripled = error_scaled(frames, estimate, 0.5, seed=3)(0).theta_obs - frames.theta_obs  # the default scale, 3
+    assert np.allclose(tripled[moved], -2 * estimate[moved], atol=1e-6) and not tripled[~moved].any()  # the same frames
     assert np.array_equal(f0.theta_obs, again.theta_obs) and not np.array_equal(f0.theta_obs, f1.theta_obs)
     assert f0.masks is frames.masks and np.array_equal(frames.theta_obs[:, 0], np.arange(n))  # the input is left alone
-    assert mirrored(frames, estimate, 0.0, seed=3)(0) is frames
+    assert error_scaled(frames, estimate, 0.0, seed=3)(0) is frames
 
 
-def test_the_shard_phase_mirrors_about_the_estimate_only_when_asked():
+def test_the_shard_phase_scales_the_error_only_when_asked():
     from dvrkds.correction.model import ModelConfig
     from dvrkds.correction.recipes import shard_phase_batches
 
     n = 12
     frames = _frame_set(n)
     estimate = np.zeros((n, 10))
-    estimate[:, 1] = 0.25  # far larger than any jitter, so that a mirrored row is plain to see
+    estimate[:, 1] = 0.25  # far larger than any jitter, so that a moved row is plain to see
     cfg = ModelConfig(image_width=64, image_height=48)
-    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0, "mirror": 1.0}})
+    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0, "scaled": 1.0}})
     rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0, estimate=estimate)(0)])
-    assert np.allclose((rows[:, 1] - rows[:, 0]).numpy(), -0.5)  # every row, by -2 x the estimate
+    assert np.allclose((rows[:, 1] - rows[:, 0]).numpy(), -0.5)  # every row, by (1 - 3) x the estimate
     rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0)(0)])
-    assert torch.equal(rows[:, 1], rows[:, 0])  # no estimate given: nothing to mirror about
+    assert torch.equal(rows[:, 1], rows[:, 0])  # no estimate given: nothing to scale
 
 
-def test_mirror_settings_from_params():
+def test_scaled_error_settings_from_params():
     import yaml
 
     params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
     assert TrainSettings().jitter == TrainSettings.from_params(params["train"]).jitter  # the code's default is params.yaml's
-    assert TrainSettings.from_params({"jitter": {"mirror": 0.25}}).jitter.mirror == 0.25
+    assert TrainSettings.from_params({"jitter": {"scaled": 0.25}}).jitter.scaled == 0.25
+    assert TrainSettings.from_params({"jitter": {"scale": -1}}).jitter.scale == -1.0
+    with pytest.raises(InputError, match="scaled and scale numbers"):
+        TrainSettings.from_params({"jitter": {"scale": "thrice"}})
+    with pytest.raises(InputError, match="a finite scale"):
+        TrainSettings.from_params({"jitter": {"scale": float("nan")}})
     for bad in (1.5, -0.1):
-        with pytest.raises(InputError, match=r"train.jitter: .*fraction and mirror in \[0, 1\]"):
-            TrainSettings.from_params({"jitter": {"mirror": bad}})
-    with pytest.raises(InputError, match="fraction and mirror numbers"):
-        TrainSettings.from_params({"jitter": {"mirror": "half"}})
+        with pytest.raises(InputError, match=r"train.jitter: .*fraction and scaled in \[0, 1\]"):
+            TrainSettings.from_params({"jitter": {"scaled": bad}})
+    with pytest.raises(InputError, match="fraction, scaled and scale numbers"):
+        TrainSettings.from_params({"jitter": {"scaled": "half"}})

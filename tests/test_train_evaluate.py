@@ -620,3 +620,19 @@ def test_the_registration_estimate_recovers_each_trajectorys_constant_error(scen
     err_est = np.linalg.norm(moved[:, :3, 3] - T_true[:, :3, 3], axis=-1)
     assert (err_est < 0.5 * err_obs).all(), (err_obs * 1e3, err_est * 1e3)
 
+
+def test_scaled_frames_need_the_scale_times_their_set_ups_correction(scene):
+    # the meaning, end to end: the estimate from the images, theta_obs moved along it, the
+    # correction that the moved frames need (truth - moved theta_obs) against the one they needed
+    from dvrkds.correction.augment import error_scaled, registration_estimate
+
+    frames, theta_true, _ = _gd_frames(scene)
+    est = registration_estimate(frames, 96, 72, WEIGHTS, per_trajectory=2)
+    T_true = theta_to_eef(theta_true).numpy()[:, :3, 3]
+    need = T_true - frames.T_obs[:, :3, 3]
+    for scale in (-1.0, 3.0):  # mirrored through the truth; tripled
+        moved = error_scaled(frames, est, 1.0, seed=0, scale=scale)(0)
+        need_moved = T_true - theta_to_eef(torch.as_tensor(moved.theta_obs, dtype=torch.float64)).numpy()[:, :3, 3]
+        # give or take twice the estimate's own error (under half the correction)
+        off = np.linalg.norm(need_moved - scale * need, axis=-1)
+        assert (off < 0.5 * np.linalg.norm(need, axis=-1)).all(), (scale, need, need_moved)

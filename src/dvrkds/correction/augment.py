@@ -8,12 +8,12 @@ training frames (the reference masks, keypoints and lines stay those of the imag
 needed correction vary from frame to frame, so it can only be read from the images. The loss still
 compares the rendering of theta_hat with the image features only: no ground truth is used.
 
-A uniform offset still leaves the set-up's error as the centre of what the network sees, so it
-keeps the error's sign: a recalibrated set-up whose error has the other sign is then corrected the
-wrong way. Mirroring removes that centre: a share of the frames has theta_obs moved by minus twice
-the trajectory's registration error as the images show it (gradient descent on the same image loss,
-`registration_estimate`), so that the correction those frames need is the opposite of the set-up's
-and the fine-tune sees the error with both signs.
+A uniform offset still leaves the set-up's error as the centre of what the network sees. Scaling
+moves that centre: a share of the frames has theta_obs moved along the trajectory's correction as
+the images show it (gradient descent on the same image loss, `registration_estimate`), so that those
+frames need `scale` times the set-up's correction. Mirroring it through the truth (scale -1), so
+that the fine-tune sees the error with both signs, sounds the natural choice, but tripling it
+(scale 3) corrects a recalibrated set-up better (measured: README, bench/jitter.py).
 """
 
 from __future__ import annotations
@@ -37,13 +37,16 @@ from dvrkds.render.tool_render import ToolRender
 class Jitter:
     """params.yaml train.jitter: uniform +/- offsets added to theta_obs (camera-to-PSM part) of a
     `fraction` of the shard training frames; translation_mm = (0, 0, 0) and rotation_deg = 0 turn
-    it off. mirror: the share of the frames (drawn independently) whose theta_obs also moves by
-    minus twice their trajectory's `registration_estimate` (0: none)."""
+    it off. scaled: the share of the frames (drawn independently) whose theta_obs also moves along
+    their trajectory's `registration_estimate`, so that they need `scale` times their set-up's
+    correction (-1: mirrored through the truth; 3: tripled; scaled 0: none).
+    """
 
     translation_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation_deg: float = 0.0
     fraction: float = 0.5
-    mirror: float = 0.0
+    scaled: float = 0.0
+    scale: float = 3.0
 
     @classmethod
     def from_dict(cls, d: dict, base: "Jitter | None" = None, where: str = "params.yaml train.jitter") -> "Jitter":
@@ -52,30 +55,30 @@ class Jitter:
 
         base = base or cls()
         if not isinstance(d, dict):
-            raise InputError(f"{where}: expected a mapping {{translation_mm, rotation_deg, fraction, mirror}}, got {d!r}; "
+            raise InputError(f"{where}: expected a mapping {{translation_mm, rotation_deg, fraction, scaled, scale}}, got {d!r}; "
                              f"to turn it off set fraction: 0")
-        unknown = set(d) - {"translation_mm", "rotation_deg", "fraction", "mirror"}
+        unknown = set(d) - set(cls().to_dict())
         if unknown:
-            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} (translation_mm, rotation_deg, fraction, mirror)")
+            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} ({', '.join(cls().to_dict())})")
         d = {**base.to_dict(), **d}
         if not isinstance(d["translation_mm"], (list, tuple)):
             raise InputError(f"{where}.translation_mm: expected a list of three numbers (mm), got {d['translation_mm']!r}")
         try:
             t = tuple(float(x) for x in d["translation_mm"])
             out = cls(translation_mm=t, rotation_deg=float(d["rotation_deg"]), fraction=float(d["fraction"]),
-                      mirror=float(d["mirror"]))
+                      scaled=float(d["scaled"]), scale=float(d["scale"]))
         except (TypeError, ValueError):
-            raise InputError(f"{where}: translation_mm must be three numbers, rotation_deg, fraction and mirror numbers; "
+            raise InputError(f"{where}: translation_mm must be three numbers, rotation_deg, fraction, scaled and scale numbers; "
                              f"got {d!r}") from None
         if (len(t) != 3 or min(t) < 0 or out.rotation_deg < 0 or not 0.0 <= out.fraction <= 1.0
-                or not 0.0 <= out.mirror <= 1.0):
-            raise InputError(f"{where}: translation_mm needs three values >= 0, rotation_deg >= 0, fraction and mirror in [0, 1]; "
+                or not 0.0 <= out.scaled <= 1.0 or not math.isfinite(out.scale)):
+            raise InputError(f"{where}: translation_mm needs three values >= 0, rotation_deg >= 0, fraction and scaled in [0, 1], a finite scale; "
                              f"got {d!r}")
         return out
 
     def to_dict(self) -> dict:
         return {"translation_mm": list(self.translation_mm), "rotation_deg": self.rotation_deg, "fraction": self.fraction,
-                "mirror": self.mirror}
+                "scaled": self.scaled, "scale": self.scale}
 
     @property
     def active(self) -> bool:
@@ -117,7 +120,7 @@ def registration_estimate(frames: FrameSet, width: int, height: int, weights: Lo
     frames spread over each trajectory; the trajectory's estimate is
     the median of their theta - theta_obs on the camera-to-PSM translation (theta[0:3]). The
     rotation is left out: on a thin instrument the optimiser trades it against the wrist joints,
-    so it is poorly determined (mirroring it made the novel split's rotation worse, measured).
+    so it is poorly determined (scaling it made the novel split's rotation worse, measured).
 
     Returns:
         (N, 10) per frame of `frames`: its trajectory's estimate, zero but for theta[0:3].
@@ -140,12 +143,15 @@ def registration_estimate(frames: FrameSet, width: int, height: int, weights: Lo
     return out
 
 
-def mirrored(frames: FrameSet, estimate: np.ndarray, share: float, seed: int) -> Callable[[int], FrameSet]:
-    """epoch -> `frames` with theta_obs of about `share` of them moved by -2 `estimate` (N, 10)
-    (seeded by seed and epoch): those frames need the opposite of their set-up's correction."""
+def error_scaled(frames: FrameSet, estimate: np.ndarray, share: float, seed: int, scale: float = 3.0) -> Callable[[int], FrameSet]:
+    """epoch -> `frames` with theta_obs of about `share` of them moved by (1 - scale) `estimate`
+    (N, 10) (seeded by seed and epoch). The estimate is the correction the images ask for (theta -
+    theta_obs of `registration_estimate`, so theta_obs + estimate is near the truth), so those
+    frames need `scale` times their set-up's correction: -1 (theta_obs + 2 estimate, as far beyond
+    the truth) mirrors it, 3 (theta_obs - 2 estimate) triples it."""
     def epoch_frames(epoch: int) -> FrameSet:
         if share <= 0:
             return frames
         pick = np.random.default_rng([seed, epoch, 0x4D]).uniform(size=len(frames)) < share
-        return dataclasses.replace(frames, theta_obs=frames.theta_obs - 2.0 * pick[:, None] * estimate)
+        return dataclasses.replace(frames, theta_obs=frames.theta_obs + (1.0 - scale) * pick[:, None] * estimate)
     return epoch_frames

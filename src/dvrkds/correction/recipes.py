@@ -14,7 +14,7 @@ Methods (the names of the evaluation rows and of the model folders):
 
 Every method is trained once per seed; the model with the lowest validation loss is kept. No
 ground truth is used anywhere in training. The shard phases (finetune, fewshot) can perturb theta_obs
-of some training frames (`train.jitter`, `dvrkds.correction.augment`), and the fine-tunes mirror some
+of some training frames (`train.jitter`, `dvrkds.correction.augment`), and the fine-tunes scale some
 about the trajectory's registration error as label-free gradient descent sees it, so that the
 correction has to be read from the images rather than learnt as the set-up's constant error. Training
 runs on `train.device` (CUDA when present by default).
@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
-from dvrkds.correction.augment import Jitter, jittered, mirrored, registration_estimate
+from dvrkds.correction.augment import Jitter, error_scaled, jittered, registration_estimate
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.data import FrameSet
 from dvrkds.correction.distributed import training_device, world, wrap
@@ -84,9 +84,9 @@ class TrainSettings:
     fewshot: Phase = field(default_factory=lambda: Phase(epochs=3, patience=2))
     fewshot_trajectories: int = 1
     # on the shard phases of every method: the sampler's hand-eye translation spread on half the
-    # frames, and half the frames mirrored about the set-up's error (not in the few-shot phase)
+    # frames, and half the frames moved to need three times the set-up's correction (not in the few-shot phase)
     jitter: Jitter = field(default_factory=lambda: Jitter(translation_mm=(4.0, 14.0, 14.0), rotation_deg=0.0, fraction=0.5,
-                                                          mirror=0.5))
+                                                          scaled=0.5, scale=3.0))
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
 
     @classmethod
@@ -226,18 +226,18 @@ def shard_batches(frames: FrameSet | Callable[[int], FrameSet], cfg: ModelConfig
 
 def shard_phase_batches(settings: "TrainSettings", phase: Phase, frames: FrameSet, cfg: ModelConfig, seed: int,
                         pool: list[FrameBatch] = (), estimate: np.ndarray | None = None) -> Callable[[int], Iterator[FrameBatch]]:
-    """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs mirrored about
-    the registration `estimate` (N, 10) when given (`settings.jitter.mirror`) and jittered
+    """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs moved along
+    the registration `estimate` (N, 10) when given (`settings.jitter.scaled`) and jittered
     (`settings.jitter`), synthetic batches of `pool` replayed (`phase.replay`)."""
-    source = frames if estimate is None else mirrored(frames, estimate, settings.jitter.mirror, seed)
+    source = frames if estimate is None else error_scaled(frames, estimate, settings.jitter.scaled, seed, settings.jitter.scale)
     shards = jittered(shard_batches(source, cfg, settings.batch_size, seed), settings.jitter, seed)
     return with_replay(shards, list(pool), phase.replay, seed)
 
 
-def mirror_estimate(settings: TrainSettings, frames: FrameSet) -> np.ndarray | None:
-    """The registration estimate that `train.jitter.mirror` needs on these shard frames (None when
-    mirror is 0), label-free (`dvrkds.correction.augment.registration_estimate`)."""
-    if settings.jitter.mirror <= 0:
+def correction_estimate(settings: TrainSettings, frames: FrameSet) -> np.ndarray | None:
+    """The registration estimate that `train.jitter.scaled` needs on these shard frames (None when
+    scaled is 0), label-free (`dvrkds.correction.augment.registration_estimate`)."""
+    if settings.jitter.scaled <= 0:
         return None
     cfg = settings.model
     return registration_estimate(frames, cfg.image_width, cfg.image_height, settings.loss, settings.sigma)
@@ -356,14 +356,14 @@ def train_method(settings: TrainSettings, method: str, train: FrameSet, val: Fra
                  estimate: np.ndarray | None = None) -> Trained:
     """Train `method` once per seed, keep the lowest validation loss, write out_dir/<method>/.
 
-    estimate: `mirror_estimate(settings, train)` when already computed (it is computed here when
-    `train.jitter.mirror` needs it); `novel_fewshot` adapts to its set-up, so it is never mirrored."""
+    estimate: `correction_estimate(settings, train)` when already computed (it is computed here when
+    `train.jitter.scaled` needs it); `novel_fewshot` adapts to its set-up, so its error is never scaled."""
     if len(train) == 0 or len(val) == 0:
         raise InputError(f"train: method {method} has no {'training' if len(train) == 0 else 'validation'} frames in the shards")
     if method == "novel_fewshot":
         estimate = None
     elif estimate is None:
-        estimate = mirror_estimate(settings, train)
+        estimate = correction_estimate(settings, train)
     best: tuple[CorrectionNet, dict] | None = None
     runs = []
     for seed in settings.seeds:
