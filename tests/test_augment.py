@@ -74,6 +74,7 @@ def test_jitter_settings_from_params():
 
 @pytest.mark.parametrize("bad, words", [
     ({"translation": [1, 2, 3]}, ["train.jitter: unknown key(s) translation"]),
+    ({"mirror": 0.5}, ["train.jitter: unknown key(s) mirror", "mirror is now scaled (scale: 3 is what it did)"]),
     ({"translation_mm": [1, 2]}, ["train.jitter: translation_mm needs three values", "got"]),
     ({"translation_mm": [1, -2, 3]}, ["train.jitter: translation_mm needs three values >= 0"]),
     ({"translation_mm": "123"}, ["train.jitter.translation_mm: expected a list of three numbers"]),

@@ -59,7 +59,8 @@ class Jitter:
                              f"to turn it off set fraction: 0")
         unknown = set(d) - set(cls().to_dict())
         if unknown:
-            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} ({', '.join(cls().to_dict())})")
+            renamed = "; mirror is now scaled (scale: 3 is what it did)" if "mirror" in unknown else ""
+            raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} ({', '.join(cls().to_dict())}){renamed}")
         d = {**base.to_dict(), **d}
         if not isinstance(d["translation_mm"], (list, tuple)):
             raise InputError(f"{where}.translation_mm: expected a list of three numbers (mm), got {d['translation_mm']!r}")
