@@ -130,7 +130,7 @@ def main() -> None:
                     f"{n['rmse_z'][0]:.2f}"]
         rows.append(row)
         print(" | ".join(row), flush=True)
-    head = ["jitter (mm:deg:fraction)", "fine-tune s", "test Euclidean mm", "test geodesic deg", "test z mm",
+    head = ["jitter (mm:deg:fraction[:scaled:scale])", "fine-tune s", "test Euclidean mm", "test geodesic deg", "test z mm",
             "novel Euclidean mm", "novel geodesic deg", "novel z mm"]
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for r in rows:

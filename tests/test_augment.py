@@ -233,6 +233,9 @@ def test_the_shard_phase_scales_the_error_only_when_asked():
     s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0, "scaled": 1.0}})
     rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0, estimate=estimate)(0)])
     assert np.allclose((rows[:, 1] - rows[:, 0]).numpy(), -0.5)  # every row, by (1 - 3) x the estimate
+    s = TrainSettings.from_params({"batch_size": 4, "jitter": {"fraction": 0, "scaled": 1.0, "scale": -1}})
+    rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0, estimate=estimate)(0)])
+    assert np.allclose((rows[:, 1] - rows[:, 0]).numpy(), 0.5)  # the setting's scale: (1 - -1) x the estimate
     rows = torch.cat([b.theta_obs for b in shard_phase_batches(s, s.finetune, frames, cfg, seed=0)(0)])
     assert torch.equal(rows[:, 1], rows[:, 0])  # no estimate given: nothing to scale
 

@@ -114,7 +114,8 @@ def jittered(batches: Callable[[int], Iterator[FrameBatch]], jitter: Jitter, see
 
 def registration_estimate(frames: FrameSet, width: int, height: int, weights: LossWeights, sigma: float = 1.0,
                           per_trajectory: int = 4, iterations: int = 100, lr: float = 0.3) -> np.ndarray:
-    """Each trajectory's registration error as its images show it, label-free.
+    """Each trajectory's correction (theta - theta_obs: minus its registration error) as its images
+    show it, label-free.
 
     Gradient descent on the training loss (stereo, `dvrkds.correction.gradient_descent`, constant
     lr as the baseline: annealing it stops short in depth) from theta_obs of `per_trajectory`

@@ -14,9 +14,10 @@ Methods (the names of the evaluation rows and of the model folders):
 
 Every method is trained once per seed; the model with the lowest validation loss is kept. No
 ground truth is used anywhere in training. The shard phases (finetune, fewshot) can perturb theta_obs
-of some training frames (`train.jitter`, `dvrkds.correction.augment`), and the fine-tunes scale some
-about the trajectory's registration error as label-free gradient descent sees it, so that the
-correction has to be read from the images rather than learnt as the set-up's constant error. Training
+of some training frames (`train.jitter`, `dvrkds.correction.augment`), and the fine-tunes move some
+along the trajectory's correction as label-free gradient descent sees it (so that they need three
+times it, `train.jitter.scale`), so that the correction has to be read from the images rather than
+learnt as the set-up's constant error. Training
 runs on `train.device` (CUDA when present by default).
 """
 
