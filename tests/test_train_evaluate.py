@@ -603,11 +603,17 @@ def test_frame_rate_is_frames_over_their_total_time_as_the_paper():
     assert [back_and_forth(i, 1) for i in range(3)] == [0, 0, 0]
 
 
-def test_the_registration_estimate_recovers_each_trajectorys_constant_error(scene):
+@pytest.fixture(scope="module")
+def estimated(scene):
+    """(frames, theta_true, the registration estimate): gradient descent, computed once for the tests below."""
     from dvrkds.correction.augment import registration_estimate
 
     frames, theta_true, _ = _gd_frames(scene)
-    est = registration_estimate(frames, 96, 72, WEIGHTS, per_trajectory=2)
+    return frames, theta_true, registration_estimate(frames, 96, 72, WEIGHTS, per_trajectory=2)
+
+
+def test_the_registration_estimate_recovers_each_trajectorys_constant_error(estimated):
+    frames, theta_true, est = estimated
     assert est.shape == (5, 10) and not est[:, 3:].any()  # the camera-to-PSM translation only
     for t in ("t0", "t1"):
         rows = np.flatnonzero(frames.trajectory == t)
@@ -621,13 +627,12 @@ def test_the_registration_estimate_recovers_each_trajectorys_constant_error(scen
     assert (err_est < 0.5 * err_obs).all(), (err_obs * 1e3, err_est * 1e3)
 
 
-def test_scaled_frames_need_the_scale_times_their_set_ups_correction(scene):
+def test_scaled_frames_need_the_scale_times_their_set_ups_correction(estimated):
     # the meaning, end to end: the estimate from the images, theta_obs moved along it, the
     # correction that the moved frames need (truth - moved theta_obs) against the one they needed
-    from dvrkds.correction.augment import error_scaled, registration_estimate
+    from dvrkds.correction.augment import error_scaled
 
-    frames, theta_true, _ = _gd_frames(scene)
-    est = registration_estimate(frames, 96, 72, WEIGHTS, per_trajectory=2)
+    frames, theta_true, est = estimated
     T_true = theta_to_eef(theta_true).numpy()[:, :3, 3]
     need = T_true - frames.T_obs[:, :3, 3]
     for scale in (-1.0, 3.0):  # mirrored through the truth; tripled

@@ -129,16 +129,11 @@ def gradient_descent(frames: FrameSet, stereo: bool, width: int, height: int, we
     theta = np.empty((len(frames), 10))
     iters = np.zeros(len(frames), np.int64)
     done = 0
-
-    def collect(results) -> None:
-        nonlocal done
-        for rows, th, it in results:
-            theta[rows], iters[rows] = th, it
-            done += len(rows)
-            if progress:
-                progress(done, len(frames))
-
-    collect(parallel.map_chunks(_refine_trajectory, tasks, ordered=False))  # each result carries its rows
+    for rows, th, it in parallel.map_chunks(_refine_trajectory, tasks, ordered=False):  # each result carries its rows
+        theta[rows], iters[rows] = th, it
+        done += len(rows)
+        if progress:
+            progress(done, len(frames))
     return from_theta(theta, iters)
 
 
