@@ -19,7 +19,7 @@ from safetensors.torch import load_file
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.checkpoint import load_model, save_model
 from dvrkds.correction.data import FrameSet
-from dvrkds.correction.losses import LossWeights, keypoint_loss, shaft_loss
+from dvrkds.correction.losses import LossWeights, disparity_loss, keypoint_loss, shaft_loss, total_loss
 from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.recipes import METHODS, Phase, TrainSettings
 from dvrkds.correction.training import FitConfig, FrameBatch, fit
@@ -238,7 +238,7 @@ def test_train_settings_defaults():
     d = TrainSettings.from_params({})
     assert d == TrainSettings()
     assert TrainSettings.from_params(None) == TrainSettings()
-    assert d.model == ModelConfig() and d.loss == LossWeights(mask=1.0, keypoints=0.05, shaft=0.5)
+    assert d.model == ModelConfig() and d.loss == LossWeights(mask=1.0, keypoints=0.05, shaft=0.5, disparity=0.5)
     assert d.methods == METHODS and d.seeds == (0,)
     # the code's defaults are params.yaml's: a run without a train section trains what the README says
     import yaml
@@ -319,6 +319,82 @@ def test_keypoint_loss_ignores_missing_detections_with_finite_gradients():
     l2 = keypoint_loss(kp2, torch.full((1, 2, 6, 2), nan, dtype=torch.float64))
     l2.sum().backward()
     assert torch.isfinite(l2).all() and float(l2.detach()) == 0.0 and torch.isfinite(kp2.grad).all()
+
+
+def test_disparity_loss_sees_depth_and_not_a_shift_of_both_images():
+    nan = math.nan
+    ref = torch.tensor([[[[100.0, 50.0], [120.0, 60.0]], [[90.0, 50.0], [112.0, 60.0]]]], dtype=torch.float64)  # disparities 10, 8
+    both_shifted = ref.clone()
+    both_shifted[..., 0] += 7.0  # across the view: the keypoint loss sees it, the disparity does not
+    assert float(disparity_loss(both_shifted, ref)) == 0.0
+    assert math.isclose(float(keypoint_loss(both_shifted, ref)), 7.0, rel_tol=1e-9)
+    kp = ref.clone().requires_grad_(True)
+    moved = kp + torch.tensor([[[[2.0, 0.0], [0.0, 0.0]], [[-1.0, 0.0], [0.0, 0.0]]]], dtype=torch.float64)  # disparity 13, 8
+    loss = disparity_loss(moved, ref)
+    assert math.isclose(float(loss.detach()), (3 + 0) / 2)
+    loss.sum().backward()
+    assert torch.allclose(kp.grad[0, :, :, 0], torch.tensor([[0.5, 0.5], [-0.5, -0.5]], dtype=torch.float64))  # opposite in the two images
+    # depth differences between the keypoints (the orientation) are left to the other terms: only the mean counts
+    tilted = ref + torch.tensor([[[[1.0, 0.0], [-1.0, 0.0]], [[-1.0, 0.0], [1.0, 0.0]]]], dtype=torch.float64)  # changes +2, -2
+    assert float(disparity_loss(tilted, ref)) == 0.0
+    # a keypoint missing or of zero weight in either camera does not count; the gradient stays finite
+    ref_missing = ref.clone()
+    ref_missing[0, 1, 1] = nan
+    kp2 = moved.detach().clone().requires_grad_(True)
+    l2 = disparity_loss(kp2, ref_missing)
+    l2.sum().backward()
+    assert float(l2.detach()) == 3.0 and torch.isfinite(kp2.grad).all()
+    w = torch.tensor([[[1.0, 1.0], [0.0, 1.0]]], dtype=torch.float64)
+    assert float(disparity_loss(moved.detach(), ref, w)) == 0.0  # only the unmoved second keypoint is left
+    # one camera: nothing to compare
+    assert float(disparity_loss(moved.detach()[:, :1], ref[:, :1])) == 0.0
+
+
+def test_total_loss_adds_the_disparity_only_when_weighted():
+    from dvrkds.render.tool_render import ToolRender
+    ref = torch.tensor([[[[100.0, 50.0]], [[90.0, 50.0]]]], dtype=torch.float64)
+    kp = ref + torch.tensor([[[[2.0, 0.0]], [[0.0, 0.0]]]], dtype=torch.float64)
+    lines = torch.zeros(1, 2, 2, 2, dtype=torch.float64)
+    render, reference = ToolRender(None, kp, lines), ToolRender(None, ref, lines)
+    plain = float(total_loss(render, reference, LossWeights(mask=0.0, keypoints=0.1, shaft=0.0)))
+    assert math.isclose(plain, 0.1 * 1.0, rel_tol=1e-6)  # mean distance: (2 + 0) / 2
+    with_disparity = float(total_loss(render, reference, LossWeights(mask=0.0, keypoints=0.1, shaft=0.0, disparity=0.5)))
+    assert math.isclose(with_disparity, plain + 0.5 * 2.0, rel_tol=1e-9)
+
+
+def test_the_disparity_term_moves_only_the_translation(scene):
+    from dvrkds.render.tool_render import keypoints_moved_by_translation, render_theta
+    cam = scene.camera.resized(64, 48)
+    theta = scene.theta(*scene.state()).double()
+    theta = theta.repeat(2, 1).requires_grad_(True)
+    full = render_theta(theta, cam, silhouettes=False).keypoints
+    held = keypoints_moved_by_translation(theta, cam)
+    assert torch.allclose(held, full)  # the same keypoints
+    g_full, = torch.autograd.grad(full[..., 0].sum(), theta)
+    g_held, = torch.autograd.grad(held[..., 0].sum(), theta)
+    assert torch.allclose(g_held[:, 0:3], g_full[:, 0:3])  # the translation's gradient is the render's
+    assert float(g_full[:, 3:9].abs().sum()) > 0 and float(g_held[:, 3:].abs().sum()) == 0.0  # the rest is held
+
+
+def test_the_networks_disparity_loss_reaches_only_its_translation(scene):
+    from dvrkds.correction.training import corrector_loss
+    s = SyntheticSampler(scene, 96, 72, seed=4)
+    b = s.sample(3)
+    batch = FrameBatch(b.masks, b.keypoints, b.lines, b.theta_obs, s.camera, feature_camera=s.feature_camera)
+    model = CorrectionNet(ModelConfig(**TINY))
+    loss, theta_hat = corrector_loss(model, batch, LossWeights(mask=0.0, keypoints=0.0, shaft=0.0, disparity=1.0))
+    g, = torch.autograd.grad(loss.sum(), theta_hat)
+    assert float(g[:, 0:3].abs().sum()) > 0 and float(g[:, 3:].abs().sum()) == 0.0
+    both, theta_hat = corrector_loss(model, batch, LossWeights(mask=0.0, keypoints=1.0, shaft=0.0, disparity=1.0))
+    g, = torch.autograd.grad(both.sum(), theta_hat)
+    assert float(g[:, 3:9].abs().sum()) > 0  # the keypoint term still turns the instrument
+
+
+def test_the_no_keypoints_ablation_drops_the_disparity_term():
+    from dvrkds.correction.training import weights_for
+    w = LossWeights(mask=1.0, keypoints=0.05, shaft=0.5, disparity=0.3)
+    assert weights_for(CorrectionNet(ModelConfig(use_keypoints=False, **TINY)), w).disparity == 0.0
+    assert weights_for(CorrectionNet(ModelConfig(**TINY)), w).disparity == 0.3
 
 
 def test_shaft_loss_ignores_a_camera_without_edges_with_finite_gradients():
@@ -517,6 +593,22 @@ def test_gradient_descent_reduces_the_pose_and_keypoint_errors(scene):
     assert px_obs.mean() > 3.0  # the observation is visibly off
     assert (px_gd < px_obs).all(), (px_obs, px_gd)
     assert px_gd.mean() < 0.5 * px_obs.mean(), (px_obs, px_gd)
+
+
+def test_the_disparity_term_alone_moves_gradient_descent_in_translation_only(scene):
+    from dvrkds.correction.gradient_descent import refine_pose
+    from dvrkds.render.tool_render import ToolRender
+    frames, theta_true, _ = _gd_frames(scene)
+    b = frames.batch(np.arange(len(frames)), 96, 72)
+    only_disparity = LossWeights(mask=0.0, keypoints=0.0, shaft=0.0, disparity=1.0)
+    r = refine_pose(b.theta_obs.double(), ToolRender(b.masks, b.keypoints, b.lines), b.camera, ("left", "right"), only_disparity,
+                    iterations=40, lr=0.3, cosine=False, feature_camera=b.feature_camera)
+    theta = r.theta.detach()
+    assert torch.equal(theta[:, 3:], b.theta_obs.double()[:, 3:])  # rotation and joints held
+    depth_before = (b.theta_obs.double()[:, 2] - theta_true[:, 2]).abs()
+    depth_after = (theta[:, 2] - theta_true[:, 2]).abs()
+    assert float(depth_before.mean()) > 1e-3  # the observation is off in depth by over a mm
+    assert float(depth_after.mean()) < 0.5 * float(depth_before.mean()), (depth_before, depth_after)
 
 
 def test_gradient_descent_stop_loss_and_first_frames(scene):

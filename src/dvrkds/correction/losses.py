@@ -1,4 +1,5 @@
-"""Self-supervised image losses of the paper (section II.E): mask, keypoints, shaft lines.
+"""Self-supervised image losses of the paper (section II.E): mask, keypoints, shaft lines; and one
+of ours, the keypoints' stereo disparity, which states the instrument's depth (`disparity_loss`).
 
 All take batched renders and references for C cameras and return one value per sample, so that
 callers can average (training) or stop per frame (gradient-descent baseline).
@@ -50,6 +51,34 @@ def keypoint_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: tor
         weights = torch.ones_like(d)
     weights = torch.where(missing, torch.zeros_like(weights), weights)
     return (d * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp(min=1e-6)
+
+
+def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Absolute difference of the keypoints' mean stereo disparity, pixels (not in the paper).
+
+    Depth moves a keypoint in the two rectified images in opposite directions by half the change
+    of disparity, so the keypoint loss sees 1 mm of depth about twenty times less than 1 mm across
+    the view; this term states the depth of the instrument on its own. The disparities are
+    averaged over the keypoints before the difference is taken, so that a detector's noise on
+    each keypoint (a few pixels) averages out, and the term asks for the instrument's depth, not
+    for the depth differences between its keypoints (its orientation).
+
+    Args:
+        keypoints, reference: (B, 2, K, 2), left and right camera of a rectified pair.
+        weights: (B, 2, K) in [0, 1], or None; a keypoint counts with the smaller of its two.
+
+    Returns:
+        (B,) loss (zero for a batch of one camera, or a frame without a keypoint seen in both).
+    """
+    if keypoints.shape[1] < 2:
+        return keypoints.new_zeros(keypoints.shape[0])
+    disparity = keypoints[:, 0, :, 0] - keypoints[:, 1, :, 0]
+    ref = reference[:, 0, :, 0] - reference[:, 1, :, 0]
+    missing = ~torch.isfinite(ref)
+    w = torch.ones_like(disparity) if weights is None else torch.minimum(weights[:, 0], weights[:, 1]).to(disparity)
+    w = torch.where(missing, torch.zeros_like(w), w)
+    change = disparity - torch.where(missing, disparity.detach(), ref)
+    return ((change * w).sum(-1) / w.sum(-1).clamp(min=1e-6)).abs()
 
 
 def line_distance(lines: torch.Tensor, reference: torch.Tensor, gamma: float = 0.01) -> torch.Tensor:
@@ -104,11 +133,15 @@ class LossWeights:
     keypoints: float = 0.01
     shaft: float = 0.1
     gamma: float = 0.01
+    disparity: float = 0.0  # stereo keypoint disparity (`disparity_loss`); 0: the paper's loss
 
 
-def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None) -> torch.Tensor:
-    """(B,) w . [mask, keypoints, shaft] for a `render.ToolRender` against a reference ToolRender-like
-    object (its `silhouettes` holding the reference masks); terms whose weight is 0 are skipped."""
+def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None,
+               depth_keypoints: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) w . [mask, keypoints, shaft, disparity] for a `render.ToolRender` against a reference ToolRender-like
+    object (its `silhouettes` holding the reference masks); terms whose weight is 0 are skipped.
+    `depth_keypoints` (B, C, K, 2): the keypoints the disparity term is taken on (default the
+    render's; `dvrkds.render.keypoints_moved_by_translation` lets it move the translation only)."""
     total = torch.zeros(render.keypoints.shape[0], dtype=render.keypoints.dtype, device=render.keypoints.device)
     if weights.mask and render.silhouettes is not None:
         total = total + weights.mask * mask_loss(render.silhouettes, reference.silhouettes)
@@ -116,4 +149,7 @@ def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint
         total = total + weights.keypoints * keypoint_loss(render.keypoints, reference.keypoints, keypoint_weights)
     if weights.shaft:
         total = total + weights.shaft * shaft_loss(render.lines, reference.lines, weights.gamma, lines_valid)
+    if weights.disparity:
+        kp = render.keypoints if depth_keypoints is None else depth_keypoints
+        total = total + weights.disparity * disparity_loss(kp, reference.keypoints, keypoint_weights)
     return total

@@ -70,7 +70,7 @@ class TrainSettings:
     """params.yaml `train` (every field; see params.yaml for the meaning of each)."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossWeights = field(default_factory=lambda: LossWeights(mask=1.0, keypoints=0.05, shaft=0.5))
+    loss: LossWeights = field(default_factory=lambda: LossWeights(mask=1.0, keypoints=0.05, shaft=0.5, disparity=0.5))
     sigma: float = 1.0
     batch_size: int = 32
     lr: float = 1e-4

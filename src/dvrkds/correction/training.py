@@ -21,7 +21,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.losses import LossWeights, total_loss
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.render.tool_render import ToolRender, render_theta_split
+from dvrkds.render.tool_render import ToolRender, keypoints_moved_by_translation, render_theta_split
 
 
 @dataclass
@@ -65,6 +65,7 @@ def weights_for(model: CorrectionNet, weights: LossWeights) -> LossWeights:
     cfg = model.cfg
     return replace(weights, mask=weights.mask if cfg.use_masks else 0.0,
                    keypoints=weights.keypoints if cfg.use_keypoints else 0.0,
+                   disparity=weights.disparity if cfg.use_keypoints else 0.0,
                    shaft=weights.shaft if cfg.use_edges else 0.0)
 
 
@@ -115,7 +116,9 @@ def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights
     reference = ToolRender(batch.masks[:, :C], batch.keypoints[:, :C], batch.lines[:, :C])
     kw = None if batch.keypoint_weights is None else batch.keypoint_weights[:, :C]
     lv = None if batch.lines_valid is None else batch.lines_valid[:, :C]
-    return total_loss(render, reference, weights_for(model, weights), kw, lv), theta_hat
+    w = weights_for(model, weights)
+    depth = keypoints_moved_by_translation(theta_hat, batch.features_camera, sides) if w.disparity and C == 2 else None
+    return total_loss(render, reference, w, kw, lv, depth), theta_hat
 
 
 @dataclass

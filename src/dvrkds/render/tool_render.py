@@ -90,6 +90,15 @@ def render_theta_split(
     return ToolRender(sil, feats.keypoints, feats.lines)
 
 
+def keypoints_moved_by_translation(theta: torch.Tensor, camera: StereoCamera,
+                                   sides: tuple[str, ...] = ("left", "right")) -> torch.Tensor:
+    """(B, 10) theta -> (B, C, K, 2) keypoints, equal to `render_theta`'s, whose gradient reaches only
+    the camera-to-PSM translation theta[:, 0:3] (the rotation and the joints are held)."""
+    held = torch.cat((theta[:, 0:3], theta[:, 3:].detach()), dim=-1)
+    kp3 = keypoints_3d(theta_to_frames(held))
+    return torch.stack([project_points(kp3, camera, s) for s in sides], dim=1)
+
+
 def _face_materials() -> tuple[np.ndarray, np.ndarray]:
     colors = np.array([c.color for c in LND_CAPSULES], dtype=np.float64)
     shininess = np.array([c.shininess for c in LND_CAPSULES], dtype=np.float64)
