@@ -260,7 +260,7 @@ def test_train_settings_overrides_take_effect():
     assert s.pretrain_samples == 64 and s.pretrain_val_samples == d.pretrain_val_samples
     assert s.fewshot_trajectories == 2 and s.fewshot.lr == 5e-5 and s.fewshot.epochs == d.fewshot.epochs
     assert s.seeds == (1, 2)
-    assert s.loss == LossWeights(mask=2.0, keypoints=0.05, shaft=0.5)
+    assert s.loss == LossWeights(mask=2.0, keypoints=0.05, shaft=0.5, disparity=0.5)
     assert s.lr == 1e-3 and isinstance(s.lr, float) and s.batch_size == 8
     assert s.methods == ("scratch", "finetuned")
     assert TrainSettings.from_params({"seeds": 3}).seeds == (0, 1, 2)
