@@ -207,7 +207,7 @@ def test_refine_pose_renders_only_the_frames_still_going(scene, monkeypatch):
     stop = 1.05 * float(refine_pose(theta_true[None], reference, cam, iterations=0).loss[0])
     sizes: list[int] = []
     real = gd.render_theta_split
-    monkeypatch.setattr(gd, "render_theta_split", lambda theta, *a: sizes.append(len(theta)) or real(theta, *a))
+    monkeypatch.setattr(gd, "render_theta_split", lambda theta, *a, **k: sizes.append(len(theta)) or real(theta, *a, **k))
     both = refine_pose(torch.stack([theta_true, off]), batch, cam, iterations=12, stop_loss=stop, cosine=False)
     assert both.iterations[0] == 0 and both.iterations[1] > 0
     assert sizes[0] == 2 and set(sizes[1:]) == {1}  # only the unfinished frame after the first render

@@ -363,12 +363,13 @@ def test_total_loss_adds_the_disparity_only_when_weighted():
 
 
 def test_the_disparity_term_moves_only_the_translation(scene):
-    from dvrkds.render.tool_render import keypoints_moved_by_translation, render_theta
+    from dvrkds.render.tool_render import render_theta_split
     cam = scene.camera.resized(64, 48)
     theta = scene.theta(*scene.state()).double()
     theta = theta.repeat(2, 1).requires_grad_(True)
-    full = render_theta(theta, cam, silhouettes=False).keypoints
-    held = keypoints_moved_by_translation(theta, cam)
+    r = render_theta_split(theta, cam, scene.camera, translation_keypoints=True)
+    full, held = r.keypoints, r.translation_keypoints
+    assert render_theta_split(theta, cam, scene.camera).translation_keypoints is None  # only when asked for
     assert torch.allclose(held, full)  # the same keypoints
     g_full, = torch.autograd.grad(full[..., 0].sum(), theta)
     g_held, = torch.autograd.grad(held[..., 0].sum(), theta)

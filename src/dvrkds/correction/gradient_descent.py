@@ -14,7 +14,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.losses import LossWeights, total_loss
 from dvrkds.kinematics.parametrization import THETA_DIM
-from dvrkds.render.tool_render import ToolRender, keypoints_moved_by_translation, render_theta_split
+from dvrkds.render.tool_render import ToolRender, render_theta_split
 
 #: Optimisation unit of each theta component (m for translations, rad otherwise).
 THETA_STEP_SCALE = (1e-3, 1e-3, 1e-3) + (2e-2,) * 7
@@ -106,11 +106,10 @@ def refine_pose(
         rows = torch.nonzero(active).squeeze(1)
         on = rows.to(device)
         theta = start[on] + scale * z[on]
-        depth = (keypoints_moved_by_translation(theta, feature_camera or camera, sides)
-                 if weights.disparity and len(sides) == 2 else None)
-        loss = total_loss(render_theta_split(theta, camera, feature_camera, sides, sigma), _rows(reference, on), weights,
-                          None if keypoint_weights is None else keypoint_weights[on],
-                          None if lines_valid is None else lines_valid[on], depth)
+        render = render_theta_split(theta, camera, feature_camera, sides, sigma,
+                                    translation_keypoints=bool(weights.disparity) and len(sides) == 2)
+        loss = total_loss(render, _rows(reference, on), weights, None if keypoint_weights is None else keypoint_weights[on],
+                          None if lines_valid is None else lines_valid[on])
         history.append(float(loss.detach().mean()))
         with torch.no_grad():
             current = loss.detach().cpu()

@@ -136,12 +136,11 @@ class LossWeights:
     disparity: float = 0.0  # stereo keypoint disparity (`disparity_loss`); 0: the paper's loss
 
 
-def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None,
-               depth_keypoints: torch.Tensor | None = None) -> torch.Tensor:
+def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None) -> torch.Tensor:
     """(B,) w . [mask, keypoints, shaft, disparity] for a `render.ToolRender` against a reference ToolRender-like
-    object (its `silhouettes` holding the reference masks); terms whose weight is 0 are skipped.
-    `depth_keypoints` (B, C, K, 2): the keypoints the disparity term is taken on (default the
-    render's; `dvrkds.render.keypoints_moved_by_translation` lets it move the translation only)."""
+    object (its `silhouettes` holding the reference masks); terms whose weight is 0 are skipped. The
+    disparity term is taken on the render's `translation_keypoints` when it has them (so that it
+    moves only the translation), else on its keypoints."""
     total = torch.zeros(render.keypoints.shape[0], dtype=render.keypoints.dtype, device=render.keypoints.device)
     if weights.mask and render.silhouettes is not None:
         total = total + weights.mask * mask_loss(render.silhouettes, reference.silhouettes)
@@ -150,6 +149,6 @@ def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint
     if weights.shaft:
         total = total + weights.shaft * shaft_loss(render.lines, reference.lines, weights.gamma, lines_valid)
     if weights.disparity:
-        kp = render.keypoints if depth_keypoints is None else depth_keypoints
+        kp = render.keypoints if render.translation_keypoints is None else render.translation_keypoints
         total = total + weights.disparity * disparity_loss(kp, reference.keypoints, keypoint_weights)
     return total

@@ -21,7 +21,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.losses import LossWeights, total_loss
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.render.tool_render import ToolRender, keypoints_moved_by_translation, render_theta_split
+from dvrkds.render.tool_render import ToolRender, render_theta_split
 
 
 @dataclass
@@ -69,9 +69,10 @@ def weights_for(model: CorrectionNet, weights: LossWeights) -> LossWeights:
                    shaft=weights.shaft if cfg.use_edges else 0.0)
 
 
-def render_batch(theta: torch.Tensor, batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
+def render_batch(theta: torch.Tensor, batch: FrameBatch, sides: tuple[str, ...], sigma: float,
+                 translation_keypoints: bool = False) -> ToolRender:
     """Silhouettes at the masks' size, keypoints and lines at the features' resolution."""
-    return render_theta_split(theta, batch.camera, batch.feature_camera, sides, sigma)
+    return render_theta_split(theta, batch.camera, batch.feature_camera, sides, sigma, translation_keypoints)
 
 
 def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> ToolRender:
@@ -112,13 +113,12 @@ def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights
     sides = sides_of(model)
     C = len(sides)
     theta_hat = predict(model, batch, sigma)
-    render = render_batch(theta_hat, batch, sides, sigma)
+    w = weights_for(model, weights)
+    render = render_batch(theta_hat, batch, sides, sigma, translation_keypoints=bool(w.disparity) and C == 2)
     reference = ToolRender(batch.masks[:, :C], batch.keypoints[:, :C], batch.lines[:, :C])
     kw = None if batch.keypoint_weights is None else batch.keypoint_weights[:, :C]
     lv = None if batch.lines_valid is None else batch.lines_valid[:, :C]
-    w = weights_for(model, weights)
-    depth = keypoints_moved_by_translation(theta_hat, batch.features_camera, sides) if w.disparity and C == 2 else None
-    return total_loss(render, reference, w, kw, lv, depth), theta_hat
+    return total_loss(render, reference, w, kw, lv), theta_hat
 
 
 @dataclass

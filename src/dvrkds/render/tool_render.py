@@ -28,11 +28,14 @@ class ToolRender:
     silhouettes: (B, C, H, W) soft occupancy, or None when not requested.
     keypoints: (B, C, K, 2) pixel coordinates (may lie outside the image, negative included).
     lines: (B, C, 2, 2) shaft edges as (theta, rho), HoughLines convention.
+    translation_keypoints: (B, C, K, 2) the same keypoints with a gradient that reaches only the
+        camera-to-PSM translation theta[:, 0:3] (for the disparity loss), or None when not requested.
     """
 
     silhouettes: torch.Tensor | None
     keypoints: torch.Tensor
     lines: torch.Tensor
+    translation_keypoints: torch.Tensor | None = None
 
 
 def render_frames(
@@ -78,25 +81,26 @@ def render_theta_split(
     feature_camera: StereoCamera | None,
     sides: tuple[str, ...] = ("left", "right"),
     sigma: float = 1.0,
+    translation_keypoints: bool = False,
 ) -> ToolRender:
     """Silhouettes at `mask_camera`'s size, keypoints and lines at `feature_camera`'s (the full
-    resolution, where detectors run; `mask_camera` when None)."""
-    if feature_camera is None:
-        return render_theta(theta, mask_camera, sides, sigma)
+    resolution, where detectors run; `mask_camera` when None); `translation_keypoints` adds the
+    keypoints whose gradient reaches only theta[:, 0:3] (`ToolRender.translation_keypoints`)."""
     frames = theta_to_frames(theta)  # once for both cameras
+    feature_camera = feature_camera or mask_camera
     feats = render_frames(frames, feature_camera, sides, silhouettes=False)
     ends = capsule_endpoints(frames)
     sil = soft_silhouettes(ends, capsule_radii(dtype=frames.dtype, device=frames.device), mask_camera, sides, sigma)
-    return ToolRender(sil, feats.keypoints, feats.lines)
-
-
-def keypoints_moved_by_translation(theta: torch.Tensor, camera: StereoCamera,
-                                   sides: tuple[str, ...] = ("left", "right")) -> torch.Tensor:
-    """(B, 10) theta -> (B, C, K, 2) keypoints, equal to `render_theta`'s, whose gradient reaches only
-    the camera-to-PSM translation theta[:, 0:3] (the rotation and the joints are held)."""
-    held = torch.cat((theta[:, 0:3], theta[:, 3:].detach()), dim=-1)
-    kp3 = keypoints_3d(theta_to_frames(held))
-    return torch.stack([project_points(kp3, camera, s) for s in sides], dim=1)
+    moved = None
+    if translation_keypoints:
+        # every wrist frame sits at R p + t, so a frame's position moves one for one with t: the
+        # detached frames plus t's own change carry exactly the translation's share of the gradient
+        t = theta[:, 0:3]
+        shift = torch.zeros_like(frames)
+        shift[..., :3, 3] = (t - t.detach())[:, None, :]
+        kp3 = keypoints_3d(frames.detach() + shift)
+        moved = torch.stack([project_points(kp3, feature_camera, s) for s in sides], dim=1)
+    return ToolRender(sil, feats.keypoints, feats.lines, moved)
 
 
 def _face_materials() -> tuple[np.ndarray, np.ndarray]:
