@@ -19,7 +19,7 @@ import torch
 import yaml
 
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.data import load_frames
+from dvrkds.correction.data import FrameSet, load_frames
 from dvrkds.evaluation.passthrough import passthrough_matrix
 
 
@@ -35,11 +35,14 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sigma = float(yaml.safe_load((args.workspace / "params.yaml").read_text())["train"].get("sigma", 1.0))
     print("| model | split | frames | theta_hat x per (x, y, z) offset | y | z |\n|---|---|---|---|---|---|")
+    loaded: dict[tuple[str, int, int], FrameSet] = {}  # the shards are read once for models of one image size
     for folder in args.models:
         model = load_model(folder)
         W, H = model.cfg.image_width, model.cfg.image_height
         for split in args.splits:
-            frames = load_frames(args.workspace / "data/shards", split, W, H)
+            if (split, W, H) not in loaded:
+                loaded[split, W, H] = load_frames(args.workspace / "data/shards", split, W, H)
+            frames = loaded[split, W, H]
             if len(frames) == 0:
                 continue
             J, n = np.zeros((3, 3)), 0
