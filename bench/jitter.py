@@ -9,7 +9,9 @@ set-up).
     python bench/jitter.py --workspace . --jitter "4,14,14:4:0.5" --jitter "4,14,14:4:0.5:0.5" --jitter=-@1 \
         --set pretrain.samples=8192 --set "finetune={epochs: 4, patience: 2, steps: 150}" --pretrained pre/
 
---pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it).
+--pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it);
+--save DIR writes each fine-tuned model to DIR/<n>/ with its best validation loss (the stop loss
+of the gradient-descent baseline).
 
 A variant is "tx,ty,tz:rotation_deg:fraction[:scaled[:scale]]" (jitter in mm, deg, share of frames,
 the share of frames moved along the correction that gradient descent sees, train.jitter.scaled, and
@@ -49,14 +51,15 @@ def parse_jitter(text: str) -> Jitter:
                   float(m[1]) if len(m) > 1 else Jitter().scale)
 
 
-def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate, seed: int) -> CorrectionNet:
+def finetune_from(settings: TrainSettings, base: CorrectionNet, pool, train, val, estimate,
+                  seed: int) -> tuple[CorrectionNet, float]:
     """The `finetuned` recipe's shard phase from an already pretrained model (shuffling, jitter and
-    dropout drawn from `seed`)."""
+    dropout drawn from `seed`): the model and its best validation loss."""
     model = copy.deepcopy(base)
     shards = shard_phase_batches(settings, settings.finetune, train, model.cfg, seed, pool, estimate)
     W, H = model.cfg.image_width, model.cfg.image_height
-    fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, seed))
-    return model
+    r = fit(model, shards, lambda: val.batches(2 * settings.batch_size, W, H), settings.fit_config(settings.finetune, seed))
+    return model, r.best_val
 
 
 def main() -> None:
@@ -67,6 +70,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-plain", action="store_true", help="leave out the plain fine-tune (no jitter)")
     ap.add_argument("--pretrained", type=Path, default=None, help="keep (or reuse) the pretrained model in this folder")
+    ap.add_argument("--save", type=Path, default=None, help="write each fine-tuned model to SAVE/<n>/ (safetensors + JSON "
+                    "with its variant and best validation loss, as the train stage's), e.g. for the gradient-descent baseline")
     ap.add_argument("--finetune-seeds", default="", help="comma-separated seeds of the fine-tunes (default: train.seeds[0]); "
                     "each variant is fine-tuned once per seed, to show the spread that the seed alone makes")
     args = ap.parse_args()
@@ -113,13 +118,15 @@ def main() -> None:
     runs = [(*variants[0], seed)] + [(name + (f" seed {sd}" if len(seeds) > 1 else ""), j, r, sd)
                                      for name, j, r in variants[1:] for sd in seeds]
     rows = []
-    for name, jitter, replay, ft_seed in runs:
+    for n, (name, jitter, replay, ft_seed) in enumerate(runs):
         t1 = time.perf_counter()
         if jitter is None:
             model = base
         else:
             s = dataclasses.replace(settings, jitter=jitter, finetune=dataclasses.replace(settings.finetune, replay=replay))
-            model = finetune_from(s, base, pool, split["train"], split["validation"], estimate, ft_seed)
+            model, best_val = finetune_from(s, base, pool, split["train"], split["validation"], estimate, ft_seed)
+            if args.save is not None:
+                save_model(model, args.save / str(n), {"method": "finetuned", "variant": name, "best_validation_loss": best_val})
         row = [name, f"{time.perf_counter() - t1:.0f}"]
         for which in ("test", "novel"):
             frames = split[which]
