@@ -10,7 +10,7 @@ set-up).
         --set pretrain.samples=8192 --set "finetune={epochs: 4, patience: 2, steps: 150}" --pretrained pre/
 
 --pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it);
---save DIR writes each fine-tuned model to DIR/<n>/ with its best validation loss (the stop loss
+--save DIR writes each fine-tuned model to DIR/<i>/ (i: its row, 1 the first fine-tune) with its best validation loss (the stop loss
 of the gradient-descent baseline).
 
 A variant is "tx,ty,tz:rotation_deg:fraction[:scaled[:scale]]" (jitter in mm, deg, share of frames,
@@ -118,7 +118,7 @@ def main() -> None:
     runs = [(*variants[0], seed)] + [(name + (f" seed {sd}" if len(seeds) > 1 else ""), j, r, sd)
                                      for name, j, r in variants[1:] for sd in seeds]
     rows = []
-    for n, (name, jitter, replay, ft_seed) in enumerate(runs):
+    for i, (name, jitter, replay, ft_seed) in enumerate(runs):
         t1 = time.perf_counter()
         if jitter is None:
             model = base
@@ -126,7 +126,7 @@ def main() -> None:
             s = dataclasses.replace(settings, jitter=jitter, finetune=dataclasses.replace(settings.finetune, replay=replay))
             model, best_val = finetune_from(s, base, pool, split["train"], split["validation"], estimate, ft_seed)
             if args.save is not None:
-                save_model(model, args.save / str(n), {"method": "finetuned", "variant": name, "best_validation_loss": best_val})
+                save_model(model, args.save / str(i), {"method": "finetuned", "variant": name, "best_validation_loss": best_val})
         row = [name, f"{time.perf_counter() - t1:.0f}"]
         for which in ("test", "novel"):
             frames = split[which]
