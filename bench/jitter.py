@@ -10,8 +10,8 @@ set-up).
         --set pretrain.samples=8192 --set "finetune={epochs: 4, patience: 2, steps: 150}" --pretrained pre/
 
 --pretrained DIR keeps the pretrained model in DIR (a later run with the same settings loads it);
---save DIR writes each fine-tuned model to DIR/<i>/ (i: its row, 1 the first fine-tune) with its best validation loss (the stop loss
-of the gradient-descent baseline).
+--save DIR writes each fine-tuned model to DIR/<i>/ (i: its row, 1 the first fine-tune) with its
+best validation loss (the stop loss of the gradient-descent baseline).
 
 A variant is "tx,ty,tz:rotation_deg:fraction[:scaled[:scale]]" (jitter in mm, deg, share of frames,
 the share of frames moved along the correction that gradient descent sees, train.jitter.scaled, and
@@ -70,7 +70,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-plain", action="store_true", help="leave out the plain fine-tune (no jitter)")
     ap.add_argument("--pretrained", type=Path, default=None, help="keep (or reuse) the pretrained model in this folder")
-    ap.add_argument("--save", type=Path, default=None, help="write each fine-tuned model to SAVE/<n>/ (safetensors + JSON "
+    ap.add_argument("--save", type=Path, default=None, help="write each fine-tuned model to SAVE/<i>/ (i: its row) (safetensors + JSON "
                     "with its variant and best validation loss, as the train stage's), e.g. for the gradient-descent baseline")
     ap.add_argument("--finetune-seeds", default="", help="comma-separated seeds of the fine-tunes (default: train.seeds[0]); "
                     "each variant is fine-tuned once per seed, to show the spread that the seed alone makes")
