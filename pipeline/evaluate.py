@@ -51,6 +51,12 @@ OUT = ctx.out("data/reports")
 (OUT / "plots").mkdir(parents=True, exist_ok=True)
 GD_OTHER = f"gradient_descent_{OTHER_WARM}"  # the baseline with the other warm start, beside it in the tables
 SP = dict(EV.get("speed") or {})
+FILTER = dict(EV.get("filter") or {})
+FILTER_TAU = float(FILTER.get("time_constant_s", 0) or 0)
+FILTER_GAP = float(FILTER.get("max_gap_s", 1.0))
+FILTERED = [str(m) for m in (FILTER.get("methods") or [])] if FILTER_TAU > 0 else []
+if FILTER_TAU < 0:
+    raise InputError(f"params.yaml evaluate.filter.time_constant_s: {FILTER_TAU} is negative (0 turns the filter off)")
 BATCH = int(EV.get("batch_size", 64))
 
 models = {m: load_model(MODELS / m) for m in SETTINGS.methods if (MODELS / m / "config.json").is_file()}
@@ -91,6 +97,8 @@ for split in EV.get("splits", ["test", "novel"]):
                                                     SETTINGS.sigma, progress(f"{split} {method}"), warm=how)
         elif method in models:
             preds[method] = report.network(models[method], frames, BATCH, SETTINGS.sigma, progress(f"{split} {method}"))
+            if method in FILTERED:  # the causal filter of its correction (not the paper's), the row after it
+                preds[f"{method}_filtered"] = report.filtered(frames, preds[method], FILTER_TAU, FILTER_GAP)
     for method, p in preds.items():
         report.write_predictions(OUT / "predictions" / split / f"{method}.parquet", frames, p)
     evaluated = frames.trajectories()
@@ -113,7 +121,8 @@ if "test" in summaries:
     tables.write_table(OUT, "table2_rotation", R_HEAD, tables.rotation_rows(s), s, "Rotation RMSE of T_cam_eef, test split.")
 if "novel" in summaries:
     s = summaries["novel"]
-    names = {"finetuned": "finetuned (zero-shot)", "novel_fewshot": "finetuned + few-shot"}
+    names = {"finetuned": "finetuned (zero-shot)", "novel_fewshot": "finetuned + few-shot",
+             "finetuned_filtered": "finetuned_filtered (zero-shot)", "novel_fewshot_filtered": "finetuned + few-shot, filtered"}
     s = {names.get(k, k): v for k, v in s.items()}
     held = configs.get("novel_fewshot", {}).get("evaluate_on")
     tables.write_table(OUT, "table_novel", T_HEAD, tables.translation_rows(s), s,
@@ -137,6 +146,9 @@ if "test" in frames_by_split:
         if method in models:
             ctx.progress(0, 1, f"speed {method}")
             speed_rows.append(speed.time_network(models[method], net_frames, warm, SETTINGS.sigma))
+    if "finetuned" in models and "finetuned" in FILTERED:
+        ctx.progress(0, 1, "speed finetuned + filter")
+        speed_rows.append(speed.time_network(models["finetuned"], net_frames, warm, SETTINGS.sigma, FILTER_TAU))
     # the baseline in both modes, and in stereo also with the other warm start (for comparison)
     for stereo, ref, how in ((False, "scratch_mono", GD_WARM), (True, "finetuned", GD_WARM), (True, "finetuned", OTHER_WARM)):
         if ref in configs:
@@ -196,6 +208,23 @@ check("novel: Euclidean error reduction, zero-shot (%)", stat("novel", "finetune
       lambda v: v >= 50, "2.37 mm norm RMSE")
 zs, fs = stat("novel", "finetuned", "rmse_euclidean"), stat("novel", "novel_fewshot", "rmse_euclidean")
 check("novel: Euclidean RMSE few-shot / zero-shot", None if zs is None or fs is None else fs / zs, "< 1", lambda v: v < 1, "-")
+if "finetuned" in FILTERED:  # the same targets for the network with the causal filter of its correction (not the paper's)
+    tag = f"finetuned_filtered (tau {FILTER_TAU:g} s)"
+    check(f"test: Euclidean error reduction, {tag} (%)", stat("test", "finetuned_filtered", "reduction_rmse_euclidean"), ">= 70",
+          lambda v: v >= 70, "50.75 (norm)")
+    check(f"test: geodesic rotation error reduction, {tag} (%)", stat("test", "finetuned_filtered", "reduction_rot_rmse_geodesic"),
+          ">= 40", lambda v: v >= 40, "worse than uncorrected")
+    ff = stat("test", "finetuned_filtered", "rmse_euclidean")
+    check(f"test: Euclidean RMSE {tag} / gradient descent", None if ff is None or gd is None else ff / gd, "<= 1",
+          lambda v: v <= 1, "6.33 / 6.70 (norm)")
+    nff = fps("Stereo", "network + filter")
+    check("stereo FPS network + filter / gradient descent", None if nff is None or gf is None else nff / gf, ">= 10",
+          lambda v: v >= 10, "21.45 / 2.72 = 7.9")
+    check(f"novel: Euclidean error reduction, zero-shot, {tag} (%)", stat("novel", "finetuned_filtered", "reduction_rmse_euclidean"),
+          ">= 50", lambda v: v >= 50, "2.37 mm norm RMSE")
+    zf, ffs = stat("novel", "finetuned_filtered", "rmse_euclidean"), stat("novel", "novel_fewshot_filtered", "rmse_euclidean")
+    check("novel: Euclidean RMSE few-shot / zero-shot, both filtered", None if zf is None or ffs is None else ffs / zf, "< 1",
+          lambda v: v < 1, "-")
 (OUT / "targets.json").write_text(json.dumps(checks, indent=1))
 fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
 (OUT / "targets.md").write_text(tables.markdown(
@@ -213,7 +242,8 @@ if "test" in frames_by_split:
     t = f.trajectories()[0]
     rows = np.flatnonzero(f.trajectory == t)
     series = {"truth": f.T_gt[rows, :3, 3] * 1e3}
-    series.update({m: p[m].T[rows, :3, 3] * 1e3 for m in ("uncorrected", "finetuned", "gradient_descent") if m in p})
+    series.update({m: p[m].T[rows, :3, 3] * 1e3 for m in ("uncorrected", "finetuned", "finetuned_filtered", "gradient_descent")
+                   if m in p})
     plots.trajectory_axes((f.stamp_ns[rows] - f.stamp_ns[rows][0]) * 1e-9, series, OUT / "plots" / "test_trajectory.png",
                           f"T_cam_eef position, test trajectory {t}")
 errors = {}  # the uncorrected hand-eye error of every split (poses only: no masks decoded)

@@ -70,7 +70,8 @@ def test_predictions_match_the_shards_and_the_metrics(workspace):
     reports = workspace / "data/reports"
     truth = _shards(workspace, "test")
     files = sorted(p.stem for p in (reports / "predictions/test").glob("*.parquet"))
-    assert files == ["finetuned", "gradient_descent", "gradient_descent_correction", "scratch_mono", "uncorrected"]
+    assert files == ["finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction", "scratch_mono",
+                     "uncorrected"]
     metrics = json.loads((reports / "metrics.json").read_text())["test"]
     for method in files:
         t = pq.read_table(reports / "predictions/test" / f"{method}.parquet")
@@ -94,6 +95,27 @@ def test_predictions_match_the_shards_and_the_metrics(workspace):
             assert rec["rmse_euclidean"] == pytest.approx(float(np.sqrt((d ** 2).sum(1).mean())), rel=1e-9)
 
 
+def test_the_filtered_rows_carry_a_smoother_correction_of_the_same_frames(workspace):
+    """finetuned_filtered is finetuned's correction (T_hat - T_obs, position) smoothed along each
+    trajectory: its frame-to-frame change is smaller, and it stays near finetuned's mean correction."""
+    pred = workspace / "data/reports/predictions/test"
+    truth = _shards(workspace, "test")
+
+    def correction(method):
+        t = pq.read_table(pred / f"{method}.parquet")
+        T = np.array(t.column("T_cam_eef_hat").to_pylist()).reshape(-1, 4, 4)
+        return (T[:, :3, 3] - truth["T_cam_eef_obs"][:, :3, 3]) * 1000.0
+
+    raw, smooth = correction("finetuned"), correction("finetuned_filtered")
+    for name in np.unique(truth["trajectory"]):
+        rows = np.flatnonzero(truth["trajectory"] == name)
+        rows = rows[np.argsort(truth["frame_index"][rows])]
+        step_raw = np.abs(np.diff(raw[rows], axis=0)).mean()
+        step_smooth = np.abs(np.diff(smooth[rows], axis=0)).mean()
+        assert step_smooth < 0.8 * step_raw
+        assert np.abs(smooth[rows].mean(0) - raw[rows].mean(0)).max() < 3 * raw[rows].std(0).max() + 1e-6
+
+
 def test_tables_plots_and_targets(workspace):
     reports = workspace / "data/reports"
     for name in ("table1_translation", "table2_rotation", "table_novel", "table3_speed"):
@@ -105,15 +127,17 @@ def test_tables_plots_and_targets(workspace):
     speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
     assert {(r["mode"], r["method"]) for r in speed} == {("Mono", "network"), ("Stereo", "network"),
                                                          ("Mono", "gradient descent"), ("Stereo", "gradient descent"),
-                                                         ("Stereo", "gradient descent (correction warm start)")}
+                                                         ("Stereo", "gradient descent (correction warm start)"),
+                                                         ("Stereo", "network + filter")}
     assert all(r["fps_mean"] > 0 for r in speed)
     targets = json.loads((reports / "targets.json").read_text())
-    assert len(targets) == 9 and all(t["measured"] is not None for t in targets)
+    assert len(targets) == 15 and all(t["measured"] is not None for t in targets)
     assert sum(t["met"] is None for t in targets) == 2  # the other warm start's ratios: for comparison, not targets
     for png in ("loss_curves", "test_trajectory", "error_densities", "outlines"):
         assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [
-        "finetuned", "gradient_descent", "gradient_descent_correction", "novel_fewshot", "uncorrected"]
+        "finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction", "novel_fewshot",
+        "novel_fewshot_filtered", "uncorrected"]
 
 
 def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):

@@ -23,6 +23,7 @@ from dvrkds.correction.data import FrameSet
 from dvrkds.correction.gradient_descent import WARM_STARTS, RefineResult, refine_pose, warm_start
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
+from dvrkds.correction.temporal import filter_corrections
 from dvrkds.correction.training import FrameBatch, predict
 from dvrkds.evaluation.metrics import summarize, trajectory_metrics, with_reduction
 from dvrkds.kinematics.parametrization import theta_to_eef
@@ -37,6 +38,7 @@ class Prediction:
     T: np.ndarray  # (N, 4, 4) T_cam_eef_hat (m)
     jaw: np.ndarray  # (N,) rad
     iterations: np.ndarray  # (N,) int
+    theta: np.ndarray | None = None  # (N, 10) theta_hat, for the methods that estimate theta
 
 
 def uncorrected(frames: FrameSet) -> Prediction:
@@ -46,7 +48,16 @@ def uncorrected(frames: FrameSet) -> Prediction:
 
 def from_theta(theta: np.ndarray, iterations: np.ndarray) -> Prediction:
     th = torch.as_tensor(np.asarray(theta, dtype=np.float64))
-    return Prediction(theta_to_eef(th).numpy(), th[:, 9].numpy(), np.asarray(iterations, np.int64))
+    return Prediction(theta_to_eef(th).numpy(), th[:, 9].numpy(), np.asarray(iterations, np.int64), th.numpy())
+
+
+def filtered(frames: FrameSet, pred: Prediction, time_constant_s: float, max_gap_s: float = 1.0) -> Prediction:
+    """A method's per-frame correction smoothed causally along each trajectory
+    (`dvrkds.correction.temporal`; not in the paper)."""
+    if pred.theta is None:
+        raise ValueError("the prediction holds no theta to filter")
+    theta = filter_corrections(frames.theta_obs, pred.theta, frames.trajectory, frames.stamp_ns, time_constant_s, max_gap_s)
+    return from_theta(theta, pred.iterations)
 
 
 def network(model: CorrectionNet, frames: FrameSet, batch_size: int = 64, sigma: float = 1.0,

@@ -20,6 +20,7 @@ import torch
 from dvrkds.correction.gradient_descent import warm_start
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet
+from dvrkds.correction.temporal import CorrectionFilter
 from dvrkds.correction.training import FrameBatch, predict
 from dvrkds.evaluation.report import refine_batch
 
@@ -64,18 +65,25 @@ def _row(mode: str, method: str, seconds: list[float], iterations: tuple[float, 
     return SpeedRow(mode, method, _stats([t * 1000 for t in seconds]), iterations, frame_rate(seconds))
 
 
-def time_network(model: CorrectionNet, frames: list[FrameBatch], warmup: int = 100, sigma: float = 1.0) -> SpeedRow:
-    """Per-frame time of the network on batch-1 frames (the first `warmup` untimed)."""
+def time_network(model: CorrectionNet, frames: list[FrameBatch], warmup: int = 100, sigma: float = 1.0,
+                 filter_time_constant_s: float | None = None, rate_hz: float = 30.0) -> SpeedRow:
+    """Per-frame time of the network on batch-1 frames (the first `warmup` untimed); with
+    `filter_time_constant_s`, each estimate also goes through the causal correction filter
+    (`dvrkds.correction.temporal`, the frames stamped at `rate_hz`), row "network + filter"."""
     model.eval()
     times = []
+    smoother = None if filter_time_constant_s is None else CorrectionFilter(filter_time_constant_s)
     with torch.no_grad():
         for i, f in enumerate(frames):
             t0 = time.perf_counter()
-            predict(model, f, sigma)
+            theta_hat = predict(model, f, sigma)
+            if smoother is not None:
+                smoother.update(f.theta_obs[0].double().numpy(), theta_hat[0].double().numpy(), int(i * 1e9 / rate_hz))
             dt = time.perf_counter() - t0
             if i >= warmup:
                 times.append(dt)
-    return _row("Stereo" if model.cfg.stereo else "Mono", "network", times, (1.0, 0.0))
+    method = "network" if smoother is None else "network + filter"
+    return _row("Stereo" if model.cfg.stereo else "Mono", method, times, (1.0, 0.0))
 
 
 def time_gradient_descent(frames: list[FrameBatch], stereo: bool, stop_loss: float, weights: LossWeights,
