@@ -97,8 +97,8 @@ for split in EV.get("splits", ["test", "novel"]):
                                                     SETTINGS.sigma, progress(f"{split} {method}"), warm=how)
         elif method in models:
             preds[method] = report.network(models[method], frames, BATCH, SETTINGS.sigma, progress(f"{split} {method}"))
-            if method in FILTERED:  # the causal filter of its correction (not the paper's), the row after it
-                preds[f"{method}_filtered"] = report.filtered(frames, preds[method], FILTER_TAU, FILTER_GAP)
+        if method in FILTERED and method in preds:  # the causal filter of its correction (not the paper's), the row after it
+            preds[f"{method}_filtered"] = report.filtered(frames, preds[method], FILTER_TAU, FILTER_GAP)
     for method, p in preds.items():
         report.write_predictions(OUT / "predictions" / split / f"{method}.parquet", frames, p)
     evaluated = frames.trajectories()
@@ -217,6 +217,9 @@ if "finetuned" in FILTERED:  # the same targets for the network with the causal 
     ff = stat("test", "finetuned_filtered", "rmse_euclidean")
     check(f"test: Euclidean RMSE {tag} / gradient descent", None if ff is None or gd is None else ff / gd, "<= 1",
           lambda v: v <= 1, "6.33 / 6.70 (norm)")
+    gdf = stat("test", "gradient_descent_filtered", "rmse_euclidean")
+    checks.append({"figure": "test: Euclidean RMSE finetuned_filtered / gradient_descent_filtered, both filtered (not a target)",
+                   "measured": None if ff is None or gdf is None else ff / gdf, "target": "-", "met": None, "paper": "-"})
     nff = fps("Stereo", "network + filter")
     check("stereo FPS network + filter / gradient descent", None if nff is None or gf is None else nff / gf, ">= 10",
           lambda v: v >= 10, "21.45 / 2.72 = 7.9")

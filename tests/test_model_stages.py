@@ -70,8 +70,8 @@ def test_predictions_match_the_shards_and_the_metrics(workspace):
     reports = workspace / "data/reports"
     truth = _shards(workspace, "test")
     files = sorted(p.stem for p in (reports / "predictions/test").glob("*.parquet"))
-    assert files == ["finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction", "scratch_mono",
-                     "uncorrected"]
+    assert files == ["finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction",
+                     "gradient_descent_filtered", "scratch_mono", "uncorrected"]
     metrics = json.loads((reports / "metrics.json").read_text())["test"]
     for method in files:
         t = pq.read_table(reports / "predictions/test" / f"{method}.parquet")
@@ -131,13 +131,13 @@ def test_tables_plots_and_targets(workspace):
                                                          ("Stereo", "network + filter")}
     assert all(r["fps_mean"] > 0 for r in speed)
     targets = json.loads((reports / "targets.json").read_text())
-    assert len(targets) == 15 and all(t["measured"] is not None for t in targets)
-    assert sum(t["met"] is None for t in targets) == 2  # the other warm start's ratios: for comparison, not targets
+    assert len(targets) == 16 and all(t["measured"] is not None for t in targets)
+    assert sum(t["met"] is None for t in targets) == 3  # the other warm start's ratios, both filtered: not targets
     for png in ("loss_curves", "test_trajectory", "error_densities", "outlines"):
         assert (reports / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.stem for p in (reports / "predictions/novel").glob("*.parquet")) == [
-        "finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction", "novel_fewshot",
-        "novel_fewshot_filtered", "uncorrected"]
+        "finetuned", "finetuned_filtered", "gradient_descent", "gradient_descent_correction", "gradient_descent_filtered",
+        "novel_fewshot", "novel_fewshot_filtered", "uncorrected"]
 
 
 def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
