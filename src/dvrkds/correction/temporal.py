@@ -5,8 +5,8 @@ noise (the keypoints' disparity, which states the depth, is noisy by a few px a 
 correction itself, delta = theta_hat - theta_obs, changes slowly: theta's first six parameters are
 the camera-to-roll-base transform, whose error is the registration's (one transform per set-up)
 composed with the first joints' errors. A first-order causal filter of delta, with a time constant
-of about a second, keeps that slow part and averages the per-frame noise away; it needs no
-rendering and runs in microseconds a frame, so it changes nothing of the network's speed.
+of about a second, keeps that slow part and averages the per-frame noise away. It needs no
+rendering: the evaluate stage times it with the network (0.3 ms a frame more, in the full benchmark).
 
 The gain of frame n after a (re)start is max(1 / n, 1 - exp(-dt / tau)): the running mean at
 first (the steady state of a random-walk Kalman filter is this exponential average, and a wide
