@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
-import torch
-import yaml
+from model_bench import add_model_arguments, prepare
 
 from dvrkds.correction.checkpoint import load_model
 from dvrkds.correction.data import load_frames
@@ -24,15 +22,11 @@ from dvrkds.evaluation import report
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("models", nargs="+", type=Path, help="model folders (config.json + model.safetensors)")
-    ap.add_argument("--workspace", type=Path, default=Path("."))
-    ap.add_argument("--splits", nargs="+", default=["validation", "test", "novel"])
+    add_model_arguments(ap, ["validation", "test", "novel"])
     ap.add_argument("--taus", nargs="+", type=float, default=[0, 0.25, 0.5, 1, 2, 4], help="time constants (s)")
     ap.add_argument("--max-gap-s", type=float, default=1.0)
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    sigma = float(yaml.safe_load((args.workspace / "params.yaml").read_text())["train"].get("sigma", 1.0))
+    sigma = prepare(args)
     print("| model | split | tau (s) | Euclidean (mm) | reduction (%) | x, y, z (mm) | geodesic (deg) |\n|---|---|---|---|---|---|---|")
     for folder in args.models:
         model = load_model(folder)

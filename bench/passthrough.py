@@ -12,11 +12,9 @@ off-diagonal: couplings learnt from the training errors. Label-free (only theta_
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
-import torch
-import yaml
+from model_bench import add_model_arguments, prepare
 
 from dvrkds.correction.checkpoint import load_model
 from dvrkds.correction.data import FrameSet, load_frames
@@ -25,15 +23,11 @@ from dvrkds.evaluation.passthrough import passthrough_matrix
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("models", nargs="+", type=Path, help="model folders (config.json + model.safetensors)")
-    ap.add_argument("--workspace", type=Path, default=Path("."))
-    ap.add_argument("--splits", nargs="+", default=["test", "novel"])
+    add_model_arguments(ap, ["test", "novel"])
     ap.add_argument("--every", type=int, default=20, help="every N-th frame of each trajectory")
     ap.add_argument("--step-mm", type=float, default=5.0)
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    sigma = float(yaml.safe_load((args.workspace / "params.yaml").read_text())["train"].get("sigma", 1.0))
+    sigma = prepare(args)
     print("| model | split | frames | theta_hat x per (x, y, z) offset | y | z |\n|---|---|---|---|---|---|")
     loaded: dict[tuple[str, int, int], FrameSet] = {}  # the shards are read once for models of one image size
     for folder in args.models:
