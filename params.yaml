@@ -69,7 +69,7 @@ evaluate:
   # table3_speed)
   gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate}
   # not the paper's: each method listed also gets a row <method>_filtered, its per-frame correction
-  # (gradient_descent's too, for comparison: the targets compare the per-frame baseline, as the paper)
-  # (theta_hat - theta_obs) smoothed causally along the trajectory (dvrkds.correction.temporal; time_constant_s 0: off)
+  # (theta_hat - theta_obs) smoothed causally along the trajectory (dvrkds.correction.temporal; time_constant_s 0: off);
+  # gradient_descent's is for comparison only: the targets compare with the per-frame baseline, as the paper
   filter: {time_constant_s: 1.0, max_gap_s: 1.0, methods: [finetuned, novel_fewshot, gradient_descent]}
   speed: {warmup: 100, frames: 600, gd_frames: 150}  # batch 1 (the paper: 1800 and 1800; see README for the full benchmark)

@@ -186,48 +186,44 @@ def check(name, value, target, ok, paper):
                    "paper": paper})
 
 
-check("test: Euclidean error reduction, finetuned stereo (%)", stat("test", "finetuned", "reduction_rmse_euclidean"), ">= 70",
-      lambda v: v >= 70, "50.75 (norm)")
-check("test: geodesic rotation error reduction, finetuned stereo (%)", stat("test", "finetuned", "reduction_rot_rmse_geodesic"),
-      ">= 40", lambda v: v >= 40, "worse than uncorrected")
-ft, gd = stat("test", "finetuned", "rmse_euclidean"), stat("test", "gradient_descent", "rmse_euclidean")
-check("test: Euclidean RMSE finetuned / gradient descent", None if ft is None or gd is None else ft / gd, "<= 1",
-      lambda v: v <= 1, "6.33 / 6.70 (norm)")
-nf, gf = fps("Stereo", "network"), fps("Stereo", "gradient descent")
-go = stat("test", GD_OTHER, "rmse_euclidean")
-checks.append({"figure": f"test: Euclidean RMSE finetuned / gradient descent warm-started from the previous {OTHER_WARM} "
-                         f"(not a target)", "measured": None if ft is None or go is None else ft / go, "target": "-",
-               "met": None, "paper": "-"})
-check("stereo FPS network / gradient descent", None if nf is None or gf is None else nf / gf, ">= 10", lambda v: v >= 10,
-      "21.45 / 2.72 = 7.9")
-check("stereo network FPS, batch 1, CPU", nf, ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")
-go = fps("Stereo", f"gradient descent ({OTHER_WARM} warm start)")
-checks.append({"figure": f"stereo FPS network / gradient descent warm-started from the previous {OTHER_WARM} (not a target)",
-               "measured": None if nf is None or go is None else nf / go, "target": "-", "met": None, "paper": "-"})
-check("novel: Euclidean error reduction, zero-shot (%)", stat("novel", "finetuned", "reduction_rmse_euclidean"), ">= 50",
-      lambda v: v >= 50, "2.37 mm norm RMSE")
-zs, fs = stat("novel", "finetuned", "rmse_euclidean"), stat("novel", "novel_fewshot", "rmse_euclidean")
-check("novel: Euclidean RMSE few-shot / zero-shot", None if zs is None or fs is None else fs / zs, "< 1", lambda v: v < 1, "-")
-if "finetuned" in FILTERED:  # the same targets for the network with the causal filter of its correction (not the paper's)
-    tag = f"finetuned_filtered (tau {FILTER_TAU:g} s)"
-    check(f"test: Euclidean error reduction, {tag} (%)", stat("test", "finetuned_filtered", "reduction_rmse_euclidean"), ">= 70",
+def ratio(a, b):
+    return None if a is None or b is None else a / b
+
+
+def model_targets(suffix, label, speed_method):
+    """The issue's targets for `finetuned<suffix>` (its few-shot row `novel_fewshot<suffix>`),
+    against the per-frame baseline, as the paper compares them."""
+    m = f"finetuned{suffix}"
+    check(f"test: Euclidean error reduction, {label} (%)", stat("test", m, "reduction_rmse_euclidean"), ">= 70",
           lambda v: v >= 70, "50.75 (norm)")
-    check(f"test: geodesic rotation error reduction, {tag} (%)", stat("test", "finetuned_filtered", "reduction_rot_rmse_geodesic"),
-          ">= 40", lambda v: v >= 40, "worse than uncorrected")
-    ff = stat("test", "finetuned_filtered", "rmse_euclidean")
-    check(f"test: Euclidean RMSE {tag} / gradient descent", None if ff is None or gd is None else ff / gd, "<= 1",
+    check(f"test: geodesic rotation error reduction, {label} (%)", stat("test", m, "reduction_rot_rmse_geodesic"), ">= 40",
+          lambda v: v >= 40, "worse than uncorrected")
+    check(f"test: Euclidean RMSE {label} / gradient descent",
+          ratio(stat("test", m, "rmse_euclidean"), stat("test", "gradient_descent", "rmse_euclidean")), "<= 1",
           lambda v: v <= 1, "6.33 / 6.70 (norm)")
-    gdf = stat("test", "gradient_descent_filtered", "rmse_euclidean")
-    checks.append({"figure": "test: Euclidean RMSE finetuned_filtered / gradient_descent_filtered, both filtered (not a target)",
-                   "measured": None if ff is None or gdf is None else ff / gdf, "target": "-", "met": None, "paper": "-"})
-    nff = fps("Stereo", "network + filter")
-    check("stereo FPS network + filter / gradient descent", None if nff is None or gf is None else nff / gf, ">= 10",
-          lambda v: v >= 10, "21.45 / 2.72 = 7.9")
-    check(f"novel: Euclidean error reduction, zero-shot, {tag} (%)", stat("novel", "finetuned_filtered", "reduction_rmse_euclidean"),
-          ">= 50", lambda v: v >= 50, "2.37 mm norm RMSE")
-    zf, ffs = stat("novel", "finetuned_filtered", "rmse_euclidean"), stat("novel", "novel_fewshot_filtered", "rmse_euclidean")
-    check("novel: Euclidean RMSE few-shot / zero-shot, both filtered", None if zf is None or ffs is None else ffs / zf, "< 1",
+    check(f"stereo FPS {speed_method} / gradient descent", ratio(fps("Stereo", speed_method), fps("Stereo", "gradient descent")),
+          ">= 10", lambda v: v >= 10, "21.45 / 2.72 = 7.9")
+    check(f"novel: Euclidean error reduction, zero-shot, {label} (%)", stat("novel", m, "reduction_rmse_euclidean"), ">= 50",
+          lambda v: v >= 50, "2.37 mm norm RMSE")
+    check(f"novel: Euclidean RMSE few-shot / zero-shot, {label}",
+          ratio(stat("novel", f"novel_fewshot{suffix}", "rmse_euclidean"), stat("novel", m, "rmse_euclidean")), "< 1",
           lambda v: v < 1, "-")
+
+
+def comparison(figure, value):
+    checks.append({"figure": f"{figure} (not a target)", "measured": value, "target": "-", "met": None, "paper": "-"})
+
+
+model_targets("", "finetuned stereo", "network")
+check("stereo network FPS, batch 1, CPU", fps("Stereo", "network"), ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")
+comparison(f"test: Euclidean RMSE finetuned / gradient descent warm-started from the previous {OTHER_WARM}",
+           ratio(stat("test", "finetuned", "rmse_euclidean"), stat("test", GD_OTHER, "rmse_euclidean")))
+comparison(f"stereo FPS network / gradient descent warm-started from the previous {OTHER_WARM}",
+           ratio(fps("Stereo", "network"), fps("Stereo", f"gradient descent ({OTHER_WARM} warm start)")))
+if "finetuned" in FILTERED:  # the same targets for the network with the causal filter of its correction (not the paper's)
+    model_targets("_filtered", f"finetuned_filtered (tau {FILTER_TAU:g} s)", "network + filter")
+    comparison("test: Euclidean RMSE finetuned_filtered / gradient_descent_filtered, both filtered",
+               ratio(stat("test", "finetuned_filtered", "rmse_euclidean"), stat("test", "gradient_descent_filtered", "rmse_euclidean")))
 (OUT / "targets.json").write_text(json.dumps(checks, indent=1))
 fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
 (OUT / "targets.md").write_text(tables.markdown(
