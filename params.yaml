@@ -64,10 +64,10 @@ evaluate:
   batch_size: 64
   # Adam on the training loss; stops at the network's mean validation loss; warm_start: estimate (the paper's:
   # from the previous frame's estimate itself, which leaves the robot's motion since to the optimiser) |
-  # correction (theta_obs + the previous frame's correction); the other start is evaluated and timed beside it
-  # (gradient_descent_<other> in the predictions and accuracy tables, "gradient descent (<other> warm start)" in
-  # table3_speed)
-  gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate}
+  # correction (theta_obs + the previous frame's correction); other_warm_start: true also evaluates and times the other
+  # start beside it, not a target (gradient_descent_<other> in the predictions and accuracy tables, "gradient descent
+  # (<other> warm start)" in table3_speed); the full benchmark turns it off (README)
+  gradient_descent: {max_iterations: 100, lr: 0.3, warm_start: estimate, other_warm_start: true}
   # not the paper's: each method listed also gets a row <method>_filtered, its per-frame correction
   # (theta_hat - theta_obs) smoothed causally along the trajectory (dvrkds.correction.temporal; time_constant_s 0: off);
   # gradient_descent's is for comparison only: the targets compare with the per-frame baseline, as the paper

@@ -41,6 +41,10 @@ if GD_WARM not in WARM_STARTS:
     raise InputError(f"params.yaml evaluate.gradient_descent.warm_start: {GD_WARM!r} is not one of {', '.join(WARM_STARTS)} "
                      f"(correction: theta_obs + the previous frame's correction; estimate: the previous frame's estimate)")
 OTHER_WARM = next(w for w in WARM_STARTS if w != GD_WARM)
+GD_BOTH = GD.get("other_warm_start", True)
+if not isinstance(GD_BOTH, bool):
+    raise InputError(f"params.yaml evaluate.gradient_descent.other_warm_start: {GD_BOTH!r} is not true or false "
+                     f"(true: the baseline from the other warm start too, beside it; not a target)")
 start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
 GD_WHERE = f"trajectories over {ctx.jobs} worker processes" if pool_started() else "in this process"
 SETTINGS = TrainSettings.from_params(ctx.param("train", {}))
@@ -74,9 +78,10 @@ def stop_loss(method):
 
 
 all_metrics, summaries, preds_by_split, frames_by_split = {}, {}, {}, {}
-ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradient_descent", GD_OTHER, "ablation_no_masks",
+OTHER_ROW = [GD_OTHER] if GD_BOTH else []
+ROWS = {"test": ["uncorrected", "scratch_mono", "scratch", "finetuned", "gradient_descent", *OTHER_ROW, "ablation_no_masks",
                  "ablation_no_keypoints", "ablation_no_edges"],
-        "novel": ["uncorrected", "finetuned", "gradient_descent", GD_OTHER, "novel_fewshot"]}
+        "novel": ["uncorrected", "finetuned", "gradient_descent", *OTHER_ROW, "novel_fewshot"]}
 for split in EV.get("splits", ["test", "novel"]):
     try:
         frames = load_frames(SHARDS, split, W, H)
@@ -150,7 +155,8 @@ if "test" in frames_by_split:
         ctx.progress(0, 1, "speed finetuned + filter")
         speed_rows.append(speed.time_network(models["finetuned"], net_frames, warm, SETTINGS.sigma, FILTER_TAU))
     # the baseline in both modes, and in stereo also with the other warm start (for comparison)
-    for stereo, ref, how in ((False, "scratch_mono", GD_WARM), (True, "finetuned", GD_WARM), (True, "finetuned", OTHER_WARM)):
+    timed = [(False, "scratch_mono", GD_WARM), (True, "finetuned", GD_WARM)] + ([(True, "finetuned", OTHER_WARM)] if GD_BOTH else [])
+    for stereo, ref, how in timed:
         if ref in configs:
             ctx.progress(0, 1, f"speed gradient descent {'stereo' if stereo else 'mono'} ({how})")
             name = "gradient descent" if how == GD_WARM else f"gradient descent ({how} warm start)"
@@ -164,7 +170,8 @@ if "test" in frames_by_split:
                        "torch_threads": torch.get_num_threads(), "device": "cpu"},
                        f"Batch size 1, {warm} warm-up frames, then {n_net} frames (network; its time includes rendering the "
                        f"theta_obs masks and features) and {n_gd} frames (gradient descent, warm-started from the previous "
-                       f"frame's {GD_WARM}; the last row from the previous frame's {OTHER_WARM}) of test trajectory {first}, "
+                       f"frame's {GD_WARM}" + (f"; the last row from the previous frame's {OTHER_WARM}" if GD_BOTH else "")
+                       + f") of test trajectory {first}, "
                        f"{torch.get_num_threads()} CPU threads. Time: per frame; FPS: frames over their total time "
                        f"(1000 / mean ms), as the paper's.")
 
@@ -216,10 +223,11 @@ def comparison(figure, value):
 
 model_targets("", "finetuned stereo", "network")
 check("stereo network FPS, batch 1, CPU", fps("Stereo", "network"), ">= 30", lambda v: v >= 30, "21.45 (RTX 3090)")
-comparison(f"test: Euclidean RMSE finetuned / gradient descent warm-started from the previous {OTHER_WARM}",
-           ratio(stat("test", "finetuned", "rmse_euclidean"), stat("test", GD_OTHER, "rmse_euclidean")))
-comparison(f"stereo FPS network / gradient descent warm-started from the previous {OTHER_WARM}",
-           ratio(fps("Stereo", "network"), fps("Stereo", f"gradient descent ({OTHER_WARM} warm start)")))
+if GD_BOTH:
+    comparison(f"test: Euclidean RMSE finetuned / gradient descent warm-started from the previous {OTHER_WARM}",
+               ratio(stat("test", "finetuned", "rmse_euclidean"), stat("test", GD_OTHER, "rmse_euclidean")))
+    comparison(f"stereo FPS network / gradient descent warm-started from the previous {OTHER_WARM}",
+               ratio(fps("Stereo", "network"), fps("Stereo", f"gradient descent ({OTHER_WARM} warm start)")))
 if "finetuned" in FILTERED:  # the same targets for the network with the causal filter of its correction (not the paper's)
     model_targets("_filtered", f"finetuned_filtered (tau {FILTER_TAU:g} s)", "network + filter")
     comparison("test: Euclidean RMSE finetuned_filtered / gradient_descent_filtered, both filtered",

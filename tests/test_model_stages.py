@@ -194,6 +194,32 @@ def test_the_other_warm_start_names_its_rows_and_a_bad_one_is_refused(workspace,
     assert "evaluate.gradient_descent.warm_start: 'previous' is not one of correction, estimate" in r.stdout + r.stderr
 
 
+def test_the_other_warm_start_can_be_left_out(workspace, tmp_path):
+    """other_warm_start: false (the full benchmark's setting) runs the baseline from its own warm
+    start only: no gradient_descent_correction prediction, accuracy row, speed row or ratio."""
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace, ws, symlinks=True)
+    shutil.rmtree(ws / "data/reports")
+    base = [a for s in SETTINGS if not s.startswith("evaluate.gradient_descent") for a in ("-S", s)]
+    r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
+                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, other_warm_start: false}")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    reports = ws / "data/reports"
+    for split in ("test", "novel"):
+        names = sorted(p.stem for p in (reports / "predictions" / split).glob("*.parquet"))
+        assert "gradient_descent" in names and not any(n.startswith("gradient_descent_c") for n in names)
+    assert "gradient_descent_correction" not in (reports / "table1_translation.md").read_text()
+    speed = json.loads((reports / "table3_speed.json").read_text())["rows"]
+    assert [r["method"] for r in speed if r["mode"] == "Stereo" and r["method"].startswith("gradient")] == ["gradient descent"]
+    targets = json.loads((reports / "targets.json").read_text())
+    assert len(targets) == 14 and sum(t["met"] is None for t in targets) == 1
+    assert not any("warm-started" in t["figure"] for t in targets)
+    r = run_dvrkds(ws, "run", "evaluate", "-j", "2", *base,
+                   "-S", "evaluate.gradient_descent={max_iterations: 5, lr: 0.3, other_warm_start: maybe}")
+    assert r.returncode != 0
+    assert "evaluate.gradient_descent.other_warm_start: 'maybe' is not true or false" in r.stdout + r.stderr
+
+
 def test_the_stage_pool_refines_each_frame_from_its_own_trajectory(workspace):
     """The evaluate stage spreads gradient descent's trajectories over its -j 2 worker processes;
     each frame of the parquet is what the optimisation gives here, frame after frame along its own
