@@ -256,3 +256,35 @@ def test_the_stage_pool_refines_each_frame_from_its_own_trajectory(workspace):
     assert (t.column("iterations").to_numpy() == iters).all()
     np.testing.assert_allclose(np.array(t.column("T_cam_eef_hat").to_pylist()).reshape(-1, 4, 4), from_theta(theta, iters).T,
                                atol=1e-5)
+
+
+def test_frames_decoded_in_threads_equal_those_decoded_in_one(workspace):
+    from dvrkds.correction.data import load_frames
+
+    shards = workspace / "data/shards"
+    splits = ["train", "test", "novel"]
+    one = load_frames(shards, splits, 48, 36, threads=1)
+    pooled = load_frames(shards, splits, 48, 36, threads=3)
+    assert len(one.trajectories()) >= 2 and one.masks.max() == 255  # several batches, some instrument
+    assert np.array_equal(one.masks, pooled.masks)
+    assert np.array_equal(one.frame_index, pooled.frame_index) and (one.trajectory == pooled.trajectory).all()
+
+
+def test_an_undecodable_mask_names_its_trajectory_and_frame(workspace, tmp_path):
+    import pyarrow as pa
+
+    from dvrkds.correction.data import load_frames
+    from dvrkds.errors import InputError
+
+    shards = tmp_path / "shards"
+    shutil.copytree(workspace / "data/shards", shards)
+    path = next(shards.glob("test-*.parquet"))
+    t = pq.read_table(path)
+    masks = t.column("mask_right").to_pylist()
+    masks[5] = b"\x89PNG truncated"
+    t = t.set_column(t.schema.get_field_index("mask_right"), t.schema.field("mask_right"),
+                     pa.array(masks, t.schema.field("mask_right").type))
+    pq.write_table(t, path)
+    trajectory, frame = t.column("trajectory")[5].as_py(), t.column("frame_index")[5].as_py()
+    with pytest.raises(InputError, match=f"trajectory {trajectory} frame {frame}: mask_right is not a decodable PNG; re-run"):
+        load_frames(shards, "test", 48, 36)

@@ -4,6 +4,9 @@ rectified camera per batch)."""
 
 from __future__ import annotations
 
+import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -90,24 +93,42 @@ class FrameSet:
                 yield self.batch(idx[start:start + batch_size], width, height)
 
 
-def load_frames(root, split, width: int, height: int, scenario=None, trajectory=None) -> FrameSet:
-    """Read the shards of `split` into a FrameSet with masks at width x height."""
+def decode_masks(batch: dict, width: int, height: int, where: object = "shards") -> np.ndarray:
+    """(N, 2, height, width) uint8: the PNG masks of a shard batch (mask_left, mask_right; with
+    trajectory and frame_index for the error), decoded and area-resized to the model's size."""
+    out = np.empty((len(batch["mask_left"]), 2, height, width), np.uint8)
+    for i in range(len(out)):
+        for c, side in enumerate(("left", "right")):
+            img = cv2.imdecode(np.frombuffer(batch[f"mask_{side}"][i], np.uint8), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                from dvrkds.errors import InputError
+
+                raise InputError(f"{where}: trajectory {batch['trajectory'][i]} frame {batch['frame_index'][i]}: mask_{side} "
+                                 f"is not a decodable PNG; re-run the segment and shards stages (dvrkds run shards)")
+            out[i, c] = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def load_frames(root, split, width: int, height: int, scenario=None, trajectory=None, threads: int | None = None) -> FrameSet:
+    """Read the shards of `split` into a FrameSet with masks at width x height; the masks are
+    decoded in `threads` threads (None: up to 4, as many as there are CPUs)."""
     reader = ShardReader(root, split=split, scenario=scenario, trajectory=trajectory)
     info = reader.info
     cameras = {name: camera_from_projection(c["P_left"], c["P_right"], c["width"], c["height"])
                for name, c in info.get("calibration_sets", {}).items() if "P_left" in c}
     parts: dict[str, list] = {k: [] for k in COLUMNS}
     masks = []
-    for b in reader.iter_batches(256, COLUMNS):
-        for k in COLUMNS:
-            if not k.startswith("mask_"):
-                parts[k].append(b[k])
-        m = np.empty((len(b["trajectory"]), 2, height, width), np.uint8)
-        for i in range(len(m)):
-            for c, side in enumerate(("left", "right")):
-                img = cv2.imdecode(np.frombuffer(b[f"mask_{side}"][i], np.uint8), cv2.IMREAD_GRAYSCALE)
-                m[i, c] = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
-        masks.append(m)
+    # OpenCV releases the GIL while it decodes and resizes: one batch of frames a thread
+    with ThreadPoolExecutor(threads or max(1, min(4, os.cpu_count() or 1))) as pool:
+        pending: deque = deque()
+        for b in reader.iter_batches(256, COLUMNS):
+            for k in COLUMNS:
+                if not k.startswith("mask_"):
+                    parts[k].append(b[k])
+            pending.append(pool.submit(decode_masks, b, width, height, root))
+            if len(pending) > 8:  # a bounded number of encoded batches in memory
+                masks.append(pending.popleft().result())
+        masks += [p.result() for p in pending]
     cat = {k: np.concatenate(v) for k, v in parts.items() if v}
     missing = sorted(set(cat["calib_set"].tolist()) - set(cameras))
     if missing:
