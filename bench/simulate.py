@@ -1,8 +1,10 @@
 """Recording speed of `dvrkds simulate` (issue: simulate): one 60 s stereo trajectory (1800 frame
 pairs at 640x480 plus all joint and tracker messages) against the real-time budget of 60 s.
 
-Run: .venv/bin/python bench/simulate.py [--duration 60] [--scenario pegboard] [--jobs 2]
-Prints the wall time per scenario asked for, with 1 and with --jobs frame workers side by side.
+Run: .venv/bin/python bench/simulate.py [--duration 60] [--scenario pegboard] [--jobs 2] [--single] [--reuse]
+Prints the wall time per scenario asked for, with 1 (--single) and with --jobs frame workers side by
+side; --reuse: also 1 worker with the imager's reuse of the unchanged scene behind the instrument
+turned off (StereoImager.reuse_background; it is on in the other rows), and the ratio.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from dvrkds.sim.imaging import StereoImager
 from dvrkds.sim.recorder import RecordingSpec, record_trajectory
 from dvrkds.sim.rig import make_rig
 from dvrkds.sim.scenarios import SCENARIOS
@@ -23,16 +26,24 @@ def main() -> None:
     parser.add_argument("--scenario", action="append", choices=SCENARIOS)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--single", action="store_true", help="also time 1 worker")
+    parser.add_argument("--reuse", action="store_true", help="1 worker with and without the background reuse")
     args = parser.parse_args()
     rig = make_rig("seen", 0)
     print(f"{'scenario':<14} {'workers':>7} {'frames':>7} {'messages':>9} {'wall s':>8} {'budget s':>9} {'x real time':>12}")
     for scenario in args.scenario or ["pegboard"]:
-        for jobs in ([1] if args.single else []) + [args.jobs]:
+        walls = {}
+        runs = ([(1, False)] if args.reuse else []) + ([(1, True)] if args.single or args.reuse else []) + [(args.jobs, True)]
+        for jobs, reuse in runs:
+            StereoImager.reuse_background = reuse
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
                 s = record_trajectory(RecordingSpec("bench", scenario, "seen", "seen", args.duration, 1), rig, Path(tmp), jobs=jobs)
-                wall = time.perf_counter() - t0
-            print(f"{scenario:<14} {jobs:>7} {s.frames:>7} {s.messages:>9} {wall:8.1f} {args.duration:9.1f} {args.duration / wall:12.2f}")
+                wall = walls[jobs, reuse] = time.perf_counter() - t0
+            label = f"{jobs}" + ("" if reuse else " no reuse")
+            print(f"{scenario:<14} {label:>7} {s.frames:>7} {s.messages:>9} {wall:8.1f} {args.duration:9.1f} {args.duration / wall:12.2f}")
+        StereoImager.reuse_background = True
+        if args.reuse:
+            print(f"{scenario:<14} 1 worker, reuse / no reuse: {walls[1, True] / walls[1, False]:.3f}")
 
 
 if __name__ == "__main__":

@@ -229,3 +229,33 @@ def test_synthetic_sampler_batches():
     assert torch.allclose(full.lines, b.lines, atol=1e-3)
     again = SyntheticSampler(scene, 160, 120, error=error, keypoint_noise_px=0.0, seed=1).sample(8)
     assert torch.equal(again.theta_obs, b.theta_obs)
+
+
+@pytest.mark.parametrize("scenario", ["pegboard", "ring_transfer"])
+def test_the_scene_behind_the_instrument_is_reused_only_while_its_poses_hold(scenario, tmp_path, monkeypatch):
+    """While the endoscope (and, for carried rings, the wrist) holds still, the imager reuses the
+    last frame's board and occluders: the images are byte for byte those rendered afresh. (Seed 1:
+    a trajectory whose ring transfer pauses both arms; seeds 2-5 do not in 3 s.)"""
+    import hashlib
+
+    from dvrkds.sim import imaging
+    from dvrkds.sim.recorder import RecordingSpec, record_trajectory
+
+    render = imaging.StereoImager.render
+    digests, reused = {}, {}
+    for reuse in (False, True):
+        frames, imagers = [], set()
+
+        def recorded(self, *args, **kwargs):
+            out = render(self, *args, **kwargs)
+            imagers.add(self)
+            frames.append(hashlib.sha1(out.raw.tobytes() + out.mask.tobytes()).hexdigest())
+            return out
+
+        monkeypatch.setattr(imaging.StereoImager, "render", recorded)
+        monkeypatch.setattr(imaging.StereoImager, "reuse_background", reuse)
+        record_trajectory(RecordingSpec("t", scenario, "seen", "seen", 3.0, 1), make_rig("seen", 1), tmp_path / str(reuse))
+        digests[reuse], reused[reuse] = frames, sum(i.reused for i in imagers)
+    assert reused[False] == 0 and 0 < reused[True] < len(digests[True])
+    assert len(digests[True]) == len(digests[False]) > 100
+    assert digests[True] == digests[False]

@@ -40,7 +40,12 @@ class StereoImager:
         rng: noise source.
         noise_std: sensor noise (grey levels).
         blur_sigma: optical blur (px).
+
+    reuse_background (class attribute): keep the board and occluders of the last frame of each side
+    while their poses are unchanged (the same images; off only to measure it, bench/simulate.py).
     """
+
+    reuse_background = True
 
     def __init__(self, layout: ScenarioLayout, calibration: StereoCalibration, rng: np.random.Generator,
                  noise_std: float = 3.0, blur_sigma: float = 0.7) -> None:
@@ -62,6 +67,8 @@ class StereoImager:
             self._noise.append((np.clip(n, 0, None).astype(np.uint8), np.clip(-n, 0, None).astype(np.uint8)))
         self._maps = {side: calibration.distortion_maps(side, cv2.CV_16SC2) for side in ("left", "right")}
         self._rays = {}
+        self._behind: dict[str, tuple] = {}  # side -> (pose key, (image, occluder mask, occluder ends, radii))
+        self.reused = 0  # renders that took the last frame's scene behind the instrument
         tool_radii = np.array([c.radius for c in LND_CAPSULES])
         self._tool_radii = tool_radii
         self._tool_colors = np.array([c.color for c in LND_CAPSULES], np.float64)
@@ -104,17 +111,25 @@ class StereoImager:
         cam = self.camera
         H, W = cam.height, cam.width
         eye = cam.eye_offsets((side,))[0]
-        T_side_world = T_cam_world.copy()
-        T_side_world[:3, 3] -= eye
-        Hm = board_homography(T_side_world, cam.K, self.layout.board_z)
-        image = cv2.warpPerspective(self.layout.texture, Hm, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-
-        occ_ends, occ_radii, occ_colors = self.occluder_capsules(T_cam_world, T_cam_yaw)
-        occ_mask = None
-        if len(occ_radii):
-            verts, faces, part = place_capsule_meshes(occ_ends, occ_radii, _OCC_SEGMENTS, _OCC_RINGS)
-            image, _ = shade(verts, faces, occ_colors[part], cam, side, image, shininess=10.0)
-            occ_mask = rasterize_capsules(occ_ends, occ_radii, cam, side) > 0
+        # the scene behind the instrument: the same as the last frame's while the endoscope holds
+        # still (and, with carried occluders, the wrist too); cv2 and shade write new arrays
+        carried = any(occ.frame != "world" for occ in self.layout.occluders)
+        key = (T_cam_world.tobytes(), T_cam_yaw.tobytes() if carried else b"")
+        if self.reuse_background and self._behind.get(side, (None,))[0] == key:
+            image, occ_mask, occ_ends, occ_radii = self._behind[side][1]
+            self.reused += 1
+        else:
+            T_side_world = T_cam_world.copy()
+            T_side_world[:3, 3] -= eye
+            Hm = board_homography(T_side_world, cam.K, self.layout.board_z)
+            image = cv2.warpPerspective(self.layout.texture, Hm, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            occ_ends, occ_radii, occ_colors = self.occluder_capsules(T_cam_world, T_cam_yaw)
+            occ_mask = None
+            if len(occ_radii):
+                verts, faces, part = place_capsule_meshes(occ_ends, occ_radii, _OCC_SEGMENTS, _OCC_RINGS)
+                image, _ = shade(verts, faces, occ_colors[part], cam, side, image, shininess=10.0)
+                occ_mask = rasterize_capsules(occ_ends, occ_radii, cam, side) > 0
+            self._behind[side] = (key, (image, occ_mask, occ_ends, occ_radii))
 
         verts, faces, part = place_capsule_meshes(tool_capsules, self._tool_radii, _SEGMENTS, _RINGS)
         tool_img, tri_mask = shade(verts, faces, self._tool_colors[part], cam, side, image, shininess=self._tool_shininess[part])
