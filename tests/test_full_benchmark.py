@@ -1,0 +1,34 @@
+"""bench/full_benchmark.py: its commands are the README's, and it reads the engine's stage times."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import shlex
+
+from test_stages_common import SRC, cli, cmd, make_ws, out_text
+
+ROOT = SRC.parent
+spec = importlib.util.spec_from_file_location("full_benchmark", ROOT / "bench/full_benchmark.py")
+full_benchmark = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(full_benchmark)
+
+
+def test_the_commands_are_the_readmes():
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"The full benchmark is .*?```bash\n(.*?)```", text, re.S).group(1)
+    readme = [shlex.split(line) for line in block.replace("\\\n", " ").splitlines() if line.strip()]
+    assert readme == [shlex.split(c) for c in full_benchmark.commands()]
+    assert readme[0][1:] == full_benchmark.SIMULATE and readme[1][1:] == full_benchmark.RUN
+
+
+def test_stage_times_are_read_from_the_engine_output(tmp_path):
+    ws = make_ws(tmp_path, {
+        "ingest": {"cmd": cmd("cat", "data/interim/a.txt", "data/raw/x.txt"), "deps": ["data/raw/x.txt"], "outs": ["data/interim/a.txt"]},
+        "sync": {"cmd": cmd("cat", "data/interim/b.txt", "data/interim/a.txt"), "deps": ["data/interim/a.txt"],
+                 "outs": ["data/interim/b.txt"]},
+    }, {}, {"data/raw/x.txt": "raw\n"})
+    res = cli(ws, "run")
+    assert res.exit_code == 0, out_text(res)
+    seconds = full_benchmark.stage_seconds(out_text(res).splitlines())
+    assert list(seconds) == ["ingest", "sync"] and all(0 <= s < 60 for s in seconds.values())
