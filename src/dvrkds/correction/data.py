@@ -17,6 +17,7 @@ import torch
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.training import FrameBatch
 from dvrkds.dataset.reader import ShardReader
+from dvrkds.errors import InputError
 
 COLUMNS = ["trajectory", "scenario", "calib_set", "frame_index", "stamp_ns", "theta_obs", "T_cam_eef_obs",
            "T_cam_eef_gt", "jaw_gt", "gt_valid", "keypoints_left", "keypoints_right", "keypoint_conf_left",
@@ -101,8 +102,6 @@ def decode_masks(batch: dict, width: int, height: int, where: object = "shards")
         for c, side in enumerate(("left", "right")):
             img = cv2.imdecode(np.frombuffer(batch[f"mask_{side}"][i], np.uint8), cv2.IMREAD_GRAYSCALE)
             if img is None:
-                from dvrkds.errors import InputError
-
                 raise InputError(f"{where}: trajectory {batch['trajectory'][i]} frame {batch['frame_index'][i]}: mask_{side} "
                                  f"is not a decodable PNG; re-run the segment and shards stages (dvrkds run shards)")
             out[i, c] = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
@@ -132,8 +131,6 @@ def load_frames(root, split, width: int, height: int, scenario=None, trajectory=
     cat = {k: np.concatenate(v) for k, v in parts.items() if v}
     missing = sorted(set(cat["calib_set"].tolist()) - set(cameras))
     if missing:
-        from dvrkds.errors import InputError
-
         raise InputError(f"{root}/meta/info.json: no camera matrices for calibration set(s) {', '.join(missing)}")
     return FrameSet(
         trajectory=cat["trajectory"].astype(str), scenario=cat["scenario"].astype(str), calib_set=cat["calib_set"].astype(str),

@@ -69,6 +69,7 @@ class StereoImager:
         self._rays = {}
         self._behind: dict[str, tuple] = {}  # side -> (pose key, (image, occluder mask, occluder ends, radii))
         self.reused = 0  # renders that took the last frame's scene behind the instrument
+        self._carried = any(occ.frame != "world" for occ in layout.occluders)  # occluders that move with the wrist
         tool_radii = np.array([c.radius for c in LND_CAPSULES])
         self._tool_radii = tool_radii
         self._tool_colors = np.array([c.color for c in LND_CAPSULES], np.float64)
@@ -113,8 +114,7 @@ class StereoImager:
         eye = cam.eye_offsets((side,))[0]
         # the scene behind the instrument: the same as the last frame's while the endoscope holds
         # still (and, with carried occluders, the wrist too); cv2 and shade write new arrays
-        carried = any(occ.frame != "world" for occ in self.layout.occluders)
-        key = (T_cam_world.tobytes(), T_cam_yaw.tobytes() if carried else b"")
+        key = (T_cam_world.tobytes(), T_cam_yaw.tobytes() if self._carried else b"")
         if self.reuse_background and self._behind.get(side, (None,))[0] == key:
             image, occ_mask, occ_ends, occ_radii = self._behind[side][1]
             self.reused += 1
