@@ -41,7 +41,8 @@ shards:
   include_images: false
 train:                  # the correction network (paper II.B-II.F; dvrkds.correction.recipes)
   model: {image_width: 96, image_height: 72, patch: 12, dim: 64, depth: 3, heads: 4, mlp_hidden: 128, fusion_hidden: 128, dropout: 0.1}
-  loss: {mask: 1.0, keypoints: 0.05, shaft: 0.5, gamma: 0.01, disparity: 0.5}   # w of eq. 3 (keypoints in px, lines in rad + gamma px); disparity: not the paper's, see README
+  loss: {mask: 1.0, keypoints: 0.05, shaft: 0.5, gamma: 0.01, disparity: 0.5, disparity_deadband: 0}   # w of eq. 3 (keypoints in px, lines in rad + gamma px); disparity: not the paper's, see README
+  # disparity_deadband: px of mean disparity difference the disparity term ignores (README "The per-frame optimum of the loss")
   sigma: 1.0            # soft-silhouette edge width (px at the model's image size)
   batch_size: 32
   lr: 1.0e-4            # Adam, as the paper

@@ -27,7 +27,7 @@ from dvrkds.errors import InputError
 from dvrkds.evaluation.report import (Prediction, gradient_descent, per_trajectory, read_predictions, uncorrected,
                                       write_predictions)
 from dvrkds.kinematics.parametrization import theta_to_eef, theta_to_frames
-from dvrkds.render.tool_render import hard_masks, render_frames
+from dvrkds.render.tool_render import ToolRender, hard_masks, render_frames
 from dvrkds.sim.rig import make_rig
 from dvrkds.sim.sampler import SyntheticSampler
 
@@ -734,3 +734,25 @@ def test_scaled_frames_need_the_scale_times_their_set_ups_correction(estimated):
         # give or take twice the estimate's own error (under half the correction)
         off = np.linalg.norm(need_moved - scale * need, axis=-1)
         assert (off < 0.5 * np.linalg.norm(need, axis=-1)).all(), (scale, need, need_moved)
+
+
+def test_disparity_dead_band_leaves_small_differences_to_the_other_terms():
+    ref = torch.tensor([[[[100.0, 50.0], [120.0, 60.0]], [[90.0, 50.0], [112.0, 60.0]]]], dtype=torch.float64)
+    near = ref.clone().requires_grad_(True)
+    small = near + torch.tensor([[[[1.0, 0.0], [1.0, 0.0]], [[0.0, 0.0], [0.0, 0.0]]]], dtype=torch.float64)  # mean change 1 px
+    inside = disparity_loss(small, ref, deadband=1.5)
+    inside.sum().backward()
+    assert float(inside.detach()) == 0.0 and float(near.grad.abs().sum()) == 0.0  # no pull within the band
+    far = ref.clone()
+    far[:, 0, :, 0] += 4.0  # mean change 4 px
+    assert math.isclose(float(disparity_loss(far, ref, deadband=1.5)), 2.5)
+    assert math.isclose(float(disparity_loss(far, ref)), 4.0)  # no band: the plain difference
+    # through total_loss, from the weights
+    render = ToolRender(None, far, torch.zeros(1, 2, 2, 2, dtype=torch.float64))
+    reference = ToolRender(None, ref, torch.zeros(1, 2, 2, 2, dtype=torch.float64))
+    w = LossWeights(mask=0.0, keypoints=0.0, shaft=0.0, disparity=0.5, disparity_deadband=1.5)
+    assert math.isclose(float(total_loss(render, reference, w)), 0.5 * 2.5)
+    # from params.yaml: the band is read, a negative weight or band is refused in one line
+    assert TrainSettings.from_params({"loss": {"disparity_deadband": 2}}).loss.disparity_deadband == 2.0
+    with pytest.raises(InputError, match=r"train\.loss: disparity_deadband must not be negative"):
+        TrainSettings.from_params({"loss": {"disparity_deadband": -1}})

@@ -53,7 +53,8 @@ def keypoint_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: tor
     return (d * weights).sum(dim=(1, 2)) / weights.sum(dim=(1, 2)).clamp(min=1e-6)
 
 
-def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: torch.Tensor | None = None,
+                   deadband: float = 0.0) -> torch.Tensor:
     """Absolute difference of the keypoints' mean stereo disparity, pixels (not in the paper).
 
     Depth moves a keypoint in the two rectified images in opposite directions by half the change
@@ -66,6 +67,8 @@ def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: to
     Args:
         keypoints, reference: (B, 2, K, 2), left and right camera of a rectified pair.
         weights: (B, 2, K) in [0, 1], or None; a keypoint counts with the smaller of its two.
+        deadband: px of the mean disparity's difference that cost nothing (the loss is
+            max(|difference| - deadband, 0)): within the detector's noise, the other terms set the depth.
 
     Returns:
         (B,) loss (zero for a batch of one camera, or a frame without a keypoint seen in both).
@@ -78,7 +81,8 @@ def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: to
     w = torch.ones_like(disparity) if weights is None else torch.minimum(weights[:, 0], weights[:, 1]).to(disparity)
     w = torch.where(missing, torch.zeros_like(w), w)
     change = disparity - torch.where(missing, disparity.detach(), ref)
-    return ((change * w).sum(-1) / w.sum(-1).clamp(min=1e-6)).abs()
+    difference = ((change * w).sum(-1) / w.sum(-1).clamp(min=1e-6)).abs()
+    return (difference - deadband).clamp(min=0.0) if deadband > 0 else difference
 
 
 def line_distance(lines: torch.Tensor, reference: torch.Tensor, gamma: float = 0.01) -> torch.Tensor:
@@ -134,6 +138,7 @@ class LossWeights:
     shaft: float = 0.1
     gamma: float = 0.01
     disparity: float = 0.0  # stereo keypoint disparity (`disparity_loss`); 0: the paper's loss
+    disparity_deadband: float = 0.0  # px of mean disparity difference the disparity term ignores
 
 
 def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint_weights=None, lines_valid=None) -> torch.Tensor:
@@ -150,5 +155,5 @@ def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint
         total = total + weights.shaft * shaft_loss(render.lines, reference.lines, weights.gamma, lines_valid)
     if weights.disparity:
         kp = render.keypoints if render.translation_keypoints is None else render.translation_keypoints
-        total = total + weights.disparity * disparity_loss(kp, reference.keypoints, keypoint_weights)
+        total = total + weights.disparity * disparity_loss(kp, reference.keypoints, keypoint_weights, weights.disparity_deadband)
     return total

@@ -101,8 +101,12 @@ class TrainSettings:
         loss = p.pop("loss", None) or {}
         unknown = set(loss) - {f.name for f in dataclasses.fields(LossWeights)}
         if unknown:
-            raise InputError(f"{where}.loss: unknown key(s) {', '.join(sorted(unknown))} (mask, keypoints, shaft, gamma)")
+            raise InputError(f"{where}.loss: unknown key(s) {', '.join(sorted(unknown))} "
+                             f"({', '.join(f.name for f in dataclasses.fields(LossWeights))})")
         weights = dataclasses.replace(d.loss, **{k: float(v) for k, v in loss.items()})
+        negative = [f.name for f in dataclasses.fields(LossWeights) if getattr(weights, f.name) < 0]
+        if negative:
+            raise InputError(f"{where}.loss: {', '.join(negative)} must not be negative (0 turns a term off)")
 
         def phase(name: str, default: Phase, extra: tuple[str, ...] = ()) -> tuple[Phase, dict]:
             q = dict(p.pop(name, None) or {})
