@@ -2,14 +2,16 @@
 On the first test trajectories of a campaign's shards, side by side in one run:
 
 - the network (a trained model folder) on every frame and on a subsample of them;
-- the gradient-descent baseline as the evaluate stage runs it (warm start from the previous frame's
-  estimate, stop at the model's validation loss or 100 iterations), over the whole trajectories;
+- the gradient-descent baseline as the evaluate stage runs it (`evaluate.gradient_descent`: by default
+  warm-started from the previous frame's estimate, stopping at the model's validation loss or 100
+  iterations), over the whole trajectories;
 - the loss's own per-frame optimum on the subsample: Adam from theta_obs, cosine-annealed over
   --iterations (300: where depth, the slow direction, has converged), with no stop loss, under
   params.yaml's `train.loss` and under each --variant of it (one row each).
 
-The network is trained on this loss without labels, so its optimum is what a per-frame estimate of
-it can reach; the baseline carries its estimate from frame to frame through its warm start.
+The network is trained on this loss without labels and must read its correction from each frame;
+the baseline carries its estimate from frame to frame through its warm start. (Adam from theta_obs
+finds a local minimum; from theta_obs +/- 10 mm in depth it reached the same depth.)
 
     python bench/per_frame_limit.py --workspace . --model data/models/finetuned
     python bench/per_frame_limit.py --workspace . --variant disparity=0 --variant disparity_deadband=2
@@ -72,7 +74,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    settings = TrainSettings.from_params(yaml.safe_load((args.workspace / "params.yaml").read_text())["train"])
+    params = yaml.safe_load((args.workspace / "params.yaml").read_text())
+    settings = TrainSettings.from_params(params["train"])
+    gd_params = (params.get("evaluate") or {}).get("gradient_descent") or {}
+    gd_iterations, gd_lr = int(gd_params.get("max_iterations", 100)), float(gd_params.get("lr", 0.3))
+    gd_warm = str(gd_params.get("warm_start", "estimate"))
     W, H, sigma = settings.model.image_width, settings.model.image_height, settings.sigma
     frames = load_frames(args.workspace / "data/shards", "test", W, H)
     frames = frames.subset(np.flatnonzero(np.isin(frames.trajectory, frames.trajectories()[:args.trajectories])))
@@ -85,15 +91,17 @@ def main() -> None:
     print(f"network: all {errors_mm(frames, report.network(model, frames, 64, sigma).T)} | "
           f"subsample {errors_mm(sub, report.network(model, sub, 64, sigma).T)}", flush=True)
     t0 = time.perf_counter()
-    gd = report.gradient_descent(frames, True, W, H, settings.loss, stop, 100, 0.3, sigma)
+    gd = report.gradient_descent(frames, True, W, H, settings.loss, stop, gd_iterations, gd_lr, sigma, warm=gd_warm)
     keep = frames.frame_index % args.every == 0
-    print(f"baseline (stop {stop:.4f}, {gd.iterations.mean():.1f} iterations a frame, {time.perf_counter() - t0:.0f} s): "
+    print(f"baseline ({gd_warm} warm start, stop {stop:.4f} or {gd_iterations} iterations; {gd.iterations.mean():.1f} iterations "
+          f"a frame, {time.perf_counter() - t0:.0f} s): "
           f"all {errors_mm(frames, gd.T)} | subsample {errors_mm(sub, gd.T[keep])}", flush=True)
     for variant in ["params.yaml", *args.variant]:
         weights = settings.loss
-        if variant != "params.yaml":
+        if variant != "params.yaml":  # through params.yaml's own checks, as `--set` of bench/jitter.py
             key, value = variant.split("=", 1)
-            weights = dataclasses.replace(weights, **{key: float(value)})
+            loss = {**dataclasses.asdict(settings.loss), key: yaml.safe_load(value)}
+            weights = TrainSettings.from_params({**params["train"], "loss": loss}, f"--variant {variant}: train").loss
         t0 = time.perf_counter()
         theta = loss_optimum(sub, weights, W, H, sigma, args.iterations)
         print(f"per-frame optimum, {variant}, {args.iterations} iterations ({time.perf_counter() - t0:.0f} s): "

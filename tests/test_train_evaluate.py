@@ -754,5 +754,7 @@ def test_disparity_dead_band_leaves_small_differences_to_the_other_terms():
     assert math.isclose(float(total_loss(render, reference, w)), 0.5 * 2.5)
     # from params.yaml: the band is read, a negative weight or band is refused in one line
     assert TrainSettings.from_params({"loss": {"disparity_deadband": 2}}).loss.disparity_deadband == 2.0
-    with pytest.raises(InputError, match=r"train\.loss: disparity_deadband must not be negative"):
-        TrainSettings.from_params({"loss": {"disparity_deadband": -1}})
+    for bad, name in (({"disparity_deadband": -1}, "disparity_deadband"), ({"mask": -1, "shaft": 0.5}, "mask")):
+        with pytest.raises(InputError, match=rf"train\.loss: {name} must not be negative") as err:
+            TrainSettings.from_params({"loss": bad})
+        assert "\n" not in str(err.value)

@@ -131,7 +131,7 @@ def shaft_loss(
 
 @dataclass(frozen=True)
 class LossWeights:
-    """w of paper eq. 3, and gamma of eq. 6."""
+    """w of paper eq. 3, gamma of eq. 6, and the weight and dead band (px) of the disparity term (not the paper's)."""
 
     mask: float = 1.0
     keypoints: float = 0.01

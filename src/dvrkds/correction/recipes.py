@@ -106,7 +106,7 @@ class TrainSettings:
         weights = dataclasses.replace(d.loss, **{k: float(v) for k, v in loss.items()})
         negative = [f.name for f in dataclasses.fields(LossWeights) if getattr(weights, f.name) < 0]
         if negative:
-            raise InputError(f"{where}.loss: {', '.join(negative)} must not be negative (0 turns a term off)")
+            raise InputError(f"{where}.loss: {', '.join(negative)} must not be negative")
 
         def phase(name: str, default: Phase, extra: tuple[str, ...] = ()) -> tuple[Phase, dict]:
             q = dict(p.pop(name, None) or {})
