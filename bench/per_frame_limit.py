@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -31,7 +30,7 @@ import numpy as np
 import torch
 import yaml
 
-from dvrkds.correction.checkpoint import load_model
+from dvrkds.correction.checkpoint import load_model, read_config
 from dvrkds.correction.data import FrameSet, load_frames
 from dvrkds.correction.gradient_descent import refine_pose
 from dvrkds.correction.losses import LossWeights
@@ -82,17 +81,17 @@ def main() -> None:
     W, H, sigma = settings.model.image_width, settings.model.image_height, settings.sigma
     frames = load_frames(args.workspace / "data/shards", "test", W, H)
     frames = frames.subset(np.flatnonzero(np.isin(frames.trajectory, frames.trajectories()[:args.trajectories])))
-    sub = frames.subset(np.flatnonzero(frames.frame_index % args.every == 0))
+    keep = frames.frame_index % args.every == 0
+    sub = frames.subset(np.flatnonzero(keep))
     folder = args.workspace / args.model
     model = load_model(folder)
-    stop = float(json.loads((folder / "config.json").read_text())["best_validation_loss"])
+    stop = float(read_config(folder)["best_validation_loss"])
     print(f"{len(frames)} frames of {', '.join(frames.trajectories())}; subsample {len(sub)} (every {args.every}th)", flush=True)
     print(f"uncorrected: all {errors_mm(frames, frames.T_obs)} | subsample {errors_mm(sub, sub.T_obs)}")
-    print(f"network: all {errors_mm(frames, report.network(model, frames, 64, sigma).T)} | "
-          f"subsample {errors_mm(sub, report.network(model, sub, 64, sigma).T)}", flush=True)
+    net = report.network(model, frames, 64, sigma)
+    print(f"network: all {errors_mm(frames, net.T)} | subsample {errors_mm(sub, net.T[keep])}", flush=True)
     t0 = time.perf_counter()
     gd = report.gradient_descent(frames, True, W, H, settings.loss, stop, gd_iterations, gd_lr, sigma, warm=gd_warm)
-    keep = frames.frame_index % args.every == 0
     print(f"baseline ({gd_warm} warm start, stop {stop:.4f} or {gd_iterations} iterations; {gd.iterations.mean():.1f} iterations "
           f"a frame, {time.perf_counter() - t0:.0f} s): "
           f"all {errors_mm(frames, gd.T)} | subsample {errors_mm(sub, gd.T[keep])}", flush=True)

@@ -82,7 +82,7 @@ def disparity_loss(keypoints: torch.Tensor, reference: torch.Tensor, weights: to
     w = torch.where(missing, torch.zeros_like(w), w)
     change = disparity - torch.where(missing, disparity.detach(), ref)
     difference = ((change * w).sum(-1) / w.sum(-1).clamp(min=1e-6)).abs()
-    return (difference - deadband).clamp(min=0.0) if deadband > 0 else difference
+    return (difference - deadband).clamp(min=0.0)
 
 
 def line_distance(lines: torch.Tensor, reference: torch.Tensor, gamma: float = 0.01) -> torch.Tensor:
