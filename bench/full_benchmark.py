@@ -6,8 +6,11 @@ settings), run in a workspace that has no campaign yet, against the target of <=
     python bench/full_benchmark.py --print         # only print the two commands
 
 Writes data/reports/benchmark_time.json (seconds of simulate and of each stage as the engine
-reports them, the total, the machine) and prints them. The stage output goes to the terminal as
-it comes, and to data/logs/ as always.
+reports them, the machine) and prints them, with two readings of the 60 minutes: `dvrkds run
+evaluate` on the campaign (the issue's wording: its demo-size sentence times `dvrkds run evaluate`
+on the demo campaign the same way; simulating the campaign stands in for recording it on the
+robot), and simulate plus that run. The stage output goes to the terminal as it comes, and to
+data/logs/ as always.
 """
 
 from __future__ import annotations
@@ -79,15 +82,29 @@ def main() -> None:
                          f"or run it in a fresh clone")
     simulate_s, _ = _run(SIMULATE, root)
     run_s, lines = _run(RUN, root)
-    stages = stage_seconds(lines)
-    total = simulate_s + run_s
-    result = {"commands": commands(), "simulate_s": round(simulate_s, 1), "stages_s": stages, "run_s": round(run_s, 1),
-              "total_s": round(total, 1), "target_s": TARGET_S, "met": total <= TARGET_S,
-              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "cpus": os.cpu_count(), "machine": platform.processor() or platform.machine()}
+    result = summary(simulate_s, run_s, stage_seconds(lines))
+    result.update(date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                  cpus=os.cpu_count(), machine=platform.processor() or platform.machine())
     (root / "data/reports/benchmark_time.json").write_text(json.dumps(result, indent=1))
-    print(f"\nsimulate {simulate_s / 60:.1f} min; " + ", ".join(f"{k} {v / 60:.1f}" for k, v in stages.items())
-          + f"; total {total / 60:.1f} min (target <= {TARGET_S / 60:.0f}): {'met' if result['met'] else 'NOT met'}")
+    print("\n" + verdict(result))
+
+
+def summary(simulate_s: float, run_s: float, stages: dict[str, float]) -> dict:
+    """The timings against the target, both readings: `run_met` for `dvrkds run evaluate` alone,
+    `met` for simulate plus it (`total_s`)."""
+    total = simulate_s + run_s
+    return {"commands": commands(), "simulate_s": round(simulate_s, 1), "stages_s": stages, "run_s": round(run_s, 1),
+            "total_s": round(total, 1), "target_s": TARGET_S, "run_met": run_s <= TARGET_S, "met": total <= TARGET_S}
+
+
+def verdict(result: dict) -> str:
+    """One line per reading, minutes."""
+    minutes = lambda s: f"{s / 60:.1f} min"  # noqa: E731
+    said = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+    stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in result["stages_s"].items())
+    return (f"simulate {minutes(result['simulate_s'])}; {stages}\n"
+            f"dvrkds run evaluate: {minutes(result['run_s'])} (target <= {result['target_s'] / 60:.0f}): {said(result['run_met'])}\n"
+            f"simulate + dvrkds run evaluate: {minutes(result['total_s'])}: {said(result['met'])}")
 
 
 if __name__ == "__main__":

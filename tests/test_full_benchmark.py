@@ -32,3 +32,12 @@ def test_stage_times_are_read_from_the_engine_output(tmp_path):
     assert res.exit_code == 0, out_text(res)
     seconds = full_benchmark.stage_seconds(out_text(res).splitlines())
     assert list(seconds) == ["ingest", "sync"] and all(0 <= s < 60 for s in seconds.values())
+
+
+def test_both_readings_of_the_target_are_reported():
+    result = full_benchmark.summary(900.0, 3500.0, {"train": 1500.0, "evaluate": 1000.0})
+    assert result["run_met"] and not result["met"] and result["total_s"] == 4400.0
+    lines = full_benchmark.verdict(result).splitlines()
+    assert lines[1].startswith("dvrkds run evaluate: 58.3 min") and lines[1].endswith(": met")
+    assert lines[2] == "simulate + dvrkds run evaluate: 73.3 min: NOT met"
+    assert not full_benchmark.summary(10.0, 3601.0, {})["run_met"]
