@@ -98,7 +98,7 @@ def summary(simulate_s: float, run_s: float, stages: dict[str, float]) -> dict:
 
 
 def verdict(result: dict) -> str:
-    """One line per reading, minutes."""
+    """Three lines, in minutes: the parts, then each reading against the target."""
     minutes = lambda s: f"{s / 60:.1f} min"  # noqa: E731
     said = lambda ok: "met" if ok else "NOT met"  # noqa: E731
     stages = ", ".join(f"{k} {v / 60:.1f}" for k, v in result["stages_s"].items())
