@@ -136,6 +136,33 @@ def test_truth_files_load(campaign):
     assert np.all(np.diff(stamps) > 30e6) and np.all(np.diff(stamps) < 37e6)
 
 
+def _png_row_filters(png: bytes) -> set[int]:
+    """The row filter types of an 8-bit single-channel PNG (its first byte of each scanline)."""
+    import struct
+    import zlib
+
+    pos, idat, width = 8, b"", 0
+    while pos < len(png):
+        length, kind = struct.unpack(">I4s", png[pos:pos + 8])
+        body = png[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            width, _, depth, color = struct.unpack(">IIBB", body[:10])
+            assert (depth, color) == (8, 0), "expected an 8-bit greyscale PNG"
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + length
+    rows = zlib.decompress(idat)
+    return set(rows[:: width + 1])
+
+
+def test_truth_masks_are_png_without_row_filters(campaign):
+    # the row filters cost 4x the encoding time of a flat mask and gain nothing (bench/simulate.py)
+    t = pq.read_table(campaign / "raw" / "grasping_000" / "truth.parquet", columns=["mask_left_true", "mask_right_true"])
+    for col in ("mask_left_true", "mask_right_true"):
+        for png in t[col].to_pylist()[::10]:
+            assert _png_row_filters(png) == {0}
+
+
 def _tracker(bag: Path, tool: str):
     rows = []
     for _, m in _messages(bag, f"/micron/{tool}/measured_cp"):

@@ -35,6 +35,7 @@ from dvrkds.sim.scenarios import make_layout
 from dvrkds.sim.tracker import TrackerNoise, noisy_poses, visibility
 from dvrkds.sim.trajectory import generate_trajectory
 from dvrkds.tool import KEYPOINT_NAMES, capsule_endpoints, keypoints_3d, shaft_lines
+from dvrkds.vision.stages import PNG_MASK
 
 PSM_JOINTS = ("yaw", "pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw")
 ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
@@ -101,6 +102,10 @@ def _dlc_detections(raw_px: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
     return det, like
 
 
+#: The truth masks' PNG encoding: the segment stage's (no row filter: a quarter of the default's time on
+#: a flat mask, the same pixels; bench/simulate.py --png-filter compares them).
+TRUTH_MASK_PNG = PNG_MASK
+
 # Frame rendering runs in forked worker processes when jobs > 1; they read this state.
 _FRAME_STATE: dict = {}
 
@@ -115,7 +120,7 @@ def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes]]:
     images, masks = [], []
     for side in ("left", "right"):
         frame = st["imager"].render(st["capsules"][i], st["T_cam_world"][i], st["T_cam_yaw"][i], side, rng)
-        masks.append(cv2.imencode(".png", frame.mask, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
+        masks.append(cv2.imencode(".png", frame.mask, TRUTH_MASK_PNG)[1].tobytes())
         if not st["recorded"][side][i]:
             images.append(None)
         elif st["compressed"]:
