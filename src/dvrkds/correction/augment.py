@@ -100,15 +100,19 @@ def hand_eye_offsets(n: int, jitter: Jitter, rng: np.random.Generator) -> np.nda
 
 def jittered(batches: Callable[[int], Iterator[FrameBatch]], jitter: Jitter, seed: int) -> Callable[[int], Iterator[FrameBatch]]:
     """epoch -> the same batches with theta_obs perturbed (seeded by seed and epoch, so that a
-    resumed run, and every torchrun process, draws the same offsets)."""
+    resumed run, and every torchrun process, draws the same offsets); the two frames of a pair
+    (`FrameBatch.paired`) get the same offset."""
     if not jitter.active:
         return batches
 
     def epoch_batches(epoch: int) -> Iterator[FrameBatch]:
         rng = np.random.default_rng([seed, epoch, 0x6A])
         for b in batches(epoch):
-            offsets = torch.as_tensor(hand_eye_offsets(len(b.theta_obs), jitter, rng), dtype=b.theta_obs.dtype)
-            yield replace(b, theta_obs=b.theta_obs + offsets)
+            n = len(b.theta_obs)
+            drawn = hand_eye_offsets(n // 2 if b.paired else n, jitter, rng)
+            if b.paired:  # one registration error for both frames of a pair
+                drawn = np.concatenate([drawn, drawn])
+            yield replace(b, theta_obs=b.theta_obs + torch.as_tensor(drawn, dtype=b.theta_obs.dtype))
     return epoch_batches
 
 
@@ -145,15 +149,24 @@ def registration_estimate(frames: FrameSet, width: int, height: int, weights: Lo
     return out
 
 
-def error_scaled(frames: FrameSet, estimate: np.ndarray, share: float, seed: int, scale: float = 3.0) -> Callable[[int], FrameSet]:
+def error_scaled(frames: FrameSet, estimate: np.ndarray, share: float, seed: int, scale: float = 3.0,
+                 pairs: bool = False) -> Callable[[int], FrameSet]:
     """epoch -> `frames` with theta_obs of about `share` of them moved by (1 - scale) `estimate`
     (N, 10) (seeded by seed and epoch). The estimate is the correction the images ask for (theta -
     theta_obs of `registration_estimate`, so theta_obs + estimate is near the truth), so those
     frames need `scale` times their set-up's correction: -1 (theta_obs + 2 estimate, as far beyond
-    the truth) mirrors it, 3 (theta_obs - 2 estimate) triples it."""
+    the truth) mirrors it, 3 (theta_obs - 2 estimate) triples it. pairs: the frames of each
+    `FrameSet.adjacent_pairs` pair are moved alike."""
     def epoch_frames(epoch: int) -> FrameSet:
         if share <= 0:
             return frames
-        pick = np.random.default_rng([seed, epoch, 0x4D]).uniform(size=len(frames)) < share
+        rng = np.random.default_rng([seed, epoch, 0x4D])
+        if pairs and len(frames):  # one draw per (trajectory, frame_index // 2): both frames of an adjacent pair alike
+            _, owner = np.unique(frames.trajectory, return_inverse=True)
+            _, block = np.unique(owner.astype(np.int64) * (int(frames.frame_index.max()) + 2) + frames.frame_index // 2,
+                                 return_inverse=True)
+            pick = rng.uniform(size=int(block.max()) + 1)[block] < share
+        else:
+            pick = rng.uniform(size=len(frames)) < share
         return dataclasses.replace(frames, theta_obs=frames.theta_obs + (1.0 - scale) * pick[:, None] * estimate)
     return epoch_frames

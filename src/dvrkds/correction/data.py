@@ -4,6 +4,7 @@ rectified camera per batch)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -92,6 +93,32 @@ class FrameSet:
                 idx = idx[: max(1, int(round(len(idx) * fraction)))]
             for start in range(0, len(idx), batch_size):
                 yield self.batch(idx[start:start + batch_size], width, height)
+
+
+    def adjacent_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (first (P,), second (P,)) of the pairs of adjacent frames: a frame at an even
+        frame_index and the frame after it (frame_index + 1) of the same trajectory. The pairs do
+        not overlap, so a per-pair draw can be made per (trajectory, frame_index // 2)."""
+        order = np.lexsort((self.frame_index, self.trajectory))
+        a, b = order[:-1], order[1:]
+        keep = (self.trajectory[a] == self.trajectory[b]) & (self.frame_index[b] == self.frame_index[a] + 1) \
+            & (self.frame_index[a] % 2 == 0)
+        return a[keep], b[keep]
+
+    def pair_batches(self, batch_size: int, width: int, height: int, seed: int = 0) -> Iterator[FrameBatch]:
+        """Shuffled training batches of `adjacent_pairs`: batch_size // 2 first frames, then their
+        second frames in the same order (`FrameBatch.paired`); frames without a partner are left
+        out. Grouped by calibration set (a trajectory has one)."""
+        rng = np.random.default_rng(seed)
+        first, second = self.adjacent_pairs()
+        half = max(1, batch_size // 2)
+        for name in sorted(set(self.calib_set.tolist())):
+            on = self.calib_set[first] == name
+            a, b = first[on], second[on]
+            order = rng.permutation(len(a))
+            for start in range(0, len(a), half):
+                pick = order[start:start + half]
+                yield dataclasses.replace(self.batch(np.concatenate([a[pick], b[pick]]), width, height), paired=True)
 
 
 def decode_masks(batch: dict, width: int, height: int, where: object = "shards") -> np.ndarray:

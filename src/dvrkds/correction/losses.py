@@ -157,3 +157,25 @@ def total_loss(render, reference, weights: LossWeights = LossWeights(), keypoint
         kp = render.keypoints if render.translation_keypoints is None else render.translation_keypoints
         total = total + weights.disparity * disparity_loss(kp, reference.keypoints, keypoint_weights, weights.disparity_deadband)
     return total
+
+
+def temporal_consistency(correction: torch.Tensor, next_correction: torch.Tensor, scale: torch.Tensor,
+                         dims: int = 10) -> torch.Tensor:
+    """How much the network's correction changes between adjacent frames of a trajectory (not an
+    image loss and not the paper's: a training regulariser, `train.consistency`).
+
+    The registration error behind the correction is nearly the same 33 ms later, while the noise of
+    the detected features is drawn afresh, so this penalises the share of a correction that follows
+    one frame's noise. Inference stays per frame.
+
+    Args:
+        correction, next_correction: (P, 10) theta_hat - theta_obs of the first and second frames of
+            P pairs.
+        scale: (10,) the unit of each component (the baseline's: 1 mm, about 1.15 degrees).
+        dims: the leading components compared (3: the camera-to-PSM translation only).
+
+    Returns:
+        (P,) the squared difference, summed over the components, in those units.
+    """
+    d = (correction[:, :dims] - next_correction[:, :dims]) / scale[:dims].to(correction)
+    return (d * d).sum(-1)

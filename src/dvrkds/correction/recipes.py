@@ -41,6 +41,7 @@ from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.training import FitConfig, FitResult, FrameBatch, fit
 from dvrkds.errors import InputError
+from dvrkds.kinematics.parametrization import THETA_DIM
 
 METHODS = ("scratch_mono", "scratch", "finetuned", "ablation_no_masks", "ablation_no_keypoints", "ablation_no_edges",
            "novel_fewshot")
@@ -89,6 +90,10 @@ class TrainSettings:
     jitter: Jitter = field(default_factory=lambda: Jitter(translation_mm=(4.0, 14.0, 14.0), rotation_deg=0.0, fraction=0.5,
                                                           scaled=0.5, scale=3.0))
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
+    # the shard phases train on pairs of adjacent frames with their corrections' change penalised
+    # (`dvrkds.correction.losses.temporal_consistency`, not the paper's); 0: off, single frames
+    consistency: float = 0.0
+    consistency_translation_only: bool = False
 
     @classmethod
     def from_params(cls, p: dict[str, Any], where: str = "params.yaml train") -> "TrainSettings":
@@ -134,6 +139,7 @@ class TrainSettings:
             raise InputError(f"{where}.methods: unknown {', '.join(bad)} (known: {', '.join(METHODS)})")
         jitter = p.pop("jitter", None)
         jitter = Jitter.from_dict({} if jitter is None else jitter, d.jitter, f"{where}.jitter")
+        consistency, translation_only = _consistency(p.pop("consistency", None), d, f"{where}.consistency")
         seeds = p.pop("seeds", list(d.seeds))
         seeds = tuple(int(s) for s in (seeds if isinstance(seeds, (list, tuple)) else range(int(seeds))))
         simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay", "device") if k in p}
@@ -146,7 +152,8 @@ class TrainSettings:
             bad_key = next(k for k, v in simple.items() if not _converts(type(getattr(d, k)), v))
             raise InputError(f"{where}.{bad_key}: {simple[bad_key]!r} is not a {type(getattr(d, bad_key)).__name__}") from None
         out = dataclasses.replace(d, model=model, loss=weights, seeds=seeds, methods=methods, pretrain=pre, finetune=fine,
-                                  fewshot=few, jitter=jitter, **typed)
+                                  fewshot=few, jitter=jitter, consistency=consistency,
+                                  consistency_translation_only=translation_only, **typed)
         out.pretrain_samples = int(pre_extra.get("samples", d.pretrain_samples))
         out.pretrain_val_samples = int(pre_extra.get("val_samples", d.pretrain_val_samples))
         out.pretrain_scenes = int(pre_extra.get("scenes", d.pretrain_scenes))
@@ -156,7 +163,8 @@ class TrainSettings:
     def fit_config(self, phase: Phase, seed: int) -> FitConfig:
         return FitConfig(epochs=phase.epochs, lr=self.lr if phase.lr is None else phase.lr, weight_decay=self.weight_decay,
                          patience=phase.patience, freeze_k_epochs=phase.freeze_k_epochs, sigma=self.sigma,
-                         weights=self.loss, seed=seed, max_steps_per_epoch=phase.steps)
+                         weights=self.loss, seed=seed, max_steps_per_epoch=phase.steps, consistency=self.consistency,
+                         consistency_dims=3 if self.consistency_translation_only else THETA_DIM)
 
 
 def resume_key(settings: TrainSettings, shards: Path) -> str:
@@ -171,6 +179,21 @@ def resume_key(settings: TrainSettings, shards: Path) -> str:
         if (Path(shards) / "meta" / name).is_file():
             h.update((Path(shards) / "meta" / name).read_bytes())
     return h.hexdigest()[:12]
+
+
+def _consistency(value: Any, default: "TrainSettings", where: str) -> tuple[float, bool]:
+    """params.yaml train.consistency {weight, translation_only} -> (weight, translation_only)."""
+    if value is None:
+        return default.consistency, default.consistency_translation_only
+    if not isinstance(value, dict) or set(value) - {"weight", "translation_only"}:
+        raise InputError(f"{where}: expected {{weight: W, translation_only: true|false}} (weight 0: off), got {value!r}")
+    weight = value.get("weight", default.consistency)
+    only = value.get("translation_only", default.consistency_translation_only)
+    if isinstance(weight, bool) or not _converts(float, weight) or float(weight) < 0:
+        raise InputError(f"{where}.weight: expected a number >= 0 (0: off), got {weight!r}")
+    if not isinstance(only, bool):
+        raise InputError(f"{where}.translation_only: expected true or false, got {only!r}")
+    return float(weight), only
 
 
 def _converts(kind: type, value: Any) -> bool:
@@ -223,9 +246,12 @@ def reshuffled(pool: list[FrameBatch], seed: int) -> Callable[[int], Iterator[Fr
 
 
 def shard_batches(frames: FrameSet | Callable[[int], FrameSet], cfg: ModelConfig, batch_size: int,
-                  seed: int) -> Callable[[int], Iterator[FrameBatch]]:
-    """epoch -> the frames (or the epoch's frames) shuffled into batches."""
+                  seed: int, paired: bool = False) -> Callable[[int], Iterator[FrameBatch]]:
+    """epoch -> the frames (or the epoch's frames) shuffled into batches (paired: of adjacent-frame
+    pairs, `FrameSet.pair_batches`)."""
     of = frames if callable(frames) else (lambda epoch: frames)
+    if paired:
+        return lambda epoch: of(epoch).pair_batches(batch_size, cfg.image_width, cfg.image_height, seed=seed * 1000 + epoch)
     return lambda epoch: of(epoch).batches(batch_size, cfg.image_width, cfg.image_height, shuffle=True, seed=seed * 1000 + epoch)
 
 
@@ -233,9 +259,12 @@ def shard_phase_batches(settings: "TrainSettings", phase: Phase, frames: FrameSe
                         pool: list[FrameBatch] = (), estimate: np.ndarray | None = None) -> Callable[[int], Iterator[FrameBatch]]:
     """epoch -> the training batches of a shard phase: the shards shuffled, theta_obs moved along
     the registration `estimate` (N, 10) when given (`settings.jitter.scaled`) and jittered
-    (`settings.jitter`), synthetic batches of `pool` replayed (`phase.replay`)."""
-    source = frames if estimate is None else error_scaled(frames, estimate, settings.jitter.scaled, seed, settings.jitter.scale)
-    shards = jittered(shard_batches(source, cfg, settings.batch_size, seed), settings.jitter, seed)
+    (`settings.jitter`), synthetic batches of `pool` replayed (`phase.replay`); in adjacent-frame pairs
+    when `settings.consistency` is on (both frames moved alike)."""
+    paired = settings.consistency > 0
+    source = frames if estimate is None else error_scaled(frames, estimate, settings.jitter.scaled, seed, settings.jitter.scale,
+                                                          pairs=paired)
+    shards = jittered(shard_batches(source, cfg, settings.batch_size, seed, paired), settings.jitter, seed)
     return with_replay(shards, list(pool), phase.replay, seed)
 
 

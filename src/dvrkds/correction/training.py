@@ -19,7 +19,8 @@ from typing import Callable, Iterable, Iterator
 import torch
 
 from dvrkds.camera.model import StereoCamera
-from dvrkds.correction.losses import LossWeights, total_loss
+from dvrkds.correction.gradient_descent import THETA_STEP_SCALE
+from dvrkds.correction.losses import LossWeights, temporal_consistency, total_loss
 from dvrkds.correction.model import CorrectionNet
 from dvrkds.render.tool_render import ToolRender, render_theta_split
 
@@ -31,7 +32,9 @@ class FrameBatch:
     masks: (B, C, H, W) in [0, 1]; camera: the rectified pair at the masks' size (W, H);
     keypoints: (B, C, K, 2) and lines: (B, C, 2, 2) in pixels of `feature_camera` (the full
     resolution, where the detectors ran; `camera` when None); keypoint_weights: (B, C, K);
-    lines_valid: (B, C); theta_obs: (B, 10); theta_true: (B, 10) or None (never used for training).
+    lines_valid: (B, C); theta_obs: (B, 10); theta_true: (B, 10) or None (never used for training);
+    paired: rows [0, B/2) and [B/2, B) are adjacent frames of the same trajectories, in that order
+    (`FrameSet.pair_batches`, for `train.consistency`).
     Keypoints and lines are cheap to render, so they stay at full resolution, where a millimetre of
     depth is still a measurable fraction of a pixel."""
 
@@ -44,6 +47,7 @@ class FrameBatch:
     lines_valid: torch.Tensor | None = None
     theta_true: torch.Tensor | None = None
     feature_camera: StereoCamera | None = None
+    paired: bool = False
 
     @property
     def features_camera(self) -> StereoCamera:
@@ -121,6 +125,10 @@ def corrector_loss(model: CorrectionNet, batch: FrameBatch, weights: LossWeights
     return total_loss(render, reference, w, kw, lv), theta_hat
 
 
+#: the units of `temporal_consistency`: the baseline's optimisation units (1 mm, about 1.15 degrees)
+_STEP_SCALE = torch.tensor(THETA_STEP_SCALE)
+
+
 @dataclass
 class FitConfig:
     epochs: int = 10
@@ -132,6 +140,8 @@ class FitConfig:
     weights: LossWeights = field(default_factory=LossWeights)
     max_steps_per_epoch: int | None = None
     seed: int = 0  # dropout and shuffling of epoch e draw from seed and e (so a resumed run is the same run)
+    consistency: float = 0.0  # weight of `temporal_consistency` on paired batches (0: off)
+    consistency_dims: int = 10  # its leading theta components (3: translation only)
 
 
 @dataclass
@@ -239,9 +249,16 @@ def fit(
         for step, batch in enumerate(train_batches(epoch)):
             if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
                 break
-            loss, _ = corrector_loss(net, batch.to(device), cfg.weights, cfg.sigma)
+            batch = batch.to(device)
+            loss, theta_hat = corrector_loss(net, batch, cfg.weights, cfg.sigma)
+            objective = loss.mean()
+            if cfg.consistency and batch.paired:  # a regulariser: the curves and validation keep the image loss
+                half = len(loss) // 2
+                correction = theta_hat - batch.theta_obs
+                objective = objective + cfg.consistency * temporal_consistency(
+                    correction[:half], correction[half:], _STEP_SCALE, cfg.consistency_dims).mean()
             opt.zero_grad()
-            loss.mean().backward()
+            objective.backward()
             if frozen:
                 model.log_k.grad = None
             opt.step()
