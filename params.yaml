@@ -60,6 +60,10 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   # correction as gradient descent sees it in the images, so that they need `scale` times it (-1: the error
   # mirrored through the truth; 3: tripled, the best measured on the novel split); off: 0
   jitter: {translation_mm: [4, 14, 14], rotation_deg: 0, fraction: 0.5, scaled: 0.5, scale: 3}
+  # not the paper's: the shard phases train on pairs of adjacent frames (the jitter and scaling alike for both) and add
+  # weight x the squared change of the correction between them (1 mm units; translation_only: theta[0:3]); a label-free
+  # regulariser against following one frame's detection noise; inference stays per frame (README); weight 0: off
+  consistency: {weight: 0.03, translation_only: true}
 evaluate:
   splits: [test, novel]
   batch_size: 64

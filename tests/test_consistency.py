@@ -5,10 +5,12 @@ pair's corrections together in training, and its params.yaml settings."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.data import FrameSet
@@ -80,8 +82,9 @@ def test_the_shard_phase_pairs_its_batches_and_moves_both_frames_of_a_pair_alike
         moved.extend(offset[:, 1] < -0.2)
     assert len(rows) == n and len(set(rows)) == n  # every frame once an epoch: all are paired here
     assert 0.35 < np.mean(moved) < 0.65  # about the scaled share
-    single = list(shard_phase_batches(TrainSettings.from_params({"batch_size": 8}), s.finetune, f, cfg, seed=0)(0))
-    assert not any(b.paired for b in single)  # off by default: single frames
+    off = TrainSettings.from_params({"batch_size": 8, "consistency": {"weight": 0}})
+    single = list(shard_phase_batches(off, s.finetune, f, cfg, seed=0)(0))
+    assert not any(b.paired for b in single)  # weight 0: single frames
 
 
 def _paired_batch(cfg: ModelConfig) -> FrameBatch:
@@ -116,11 +119,15 @@ def test_training_with_the_penalty_pulls_the_corrections_of_a_pair_together():
 
 
 def test_consistency_settings_from_params(tmp_path):
-    assert TrainSettings().consistency == 0.0 and not TrainSettings().consistency_translation_only
+    assert (TrainSettings().consistency, TrainSettings().consistency_translation_only) == (0.03, True)
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    from_file = TrainSettings.from_params(params["train"])
+    assert (from_file.consistency, from_file.consistency_translation_only) == (0.03, True)  # the code's default is params.yaml's
     s = TrainSettings.from_params({"consistency": {"weight": 0.05, "translation_only": True}})
     assert (s.consistency, s.consistency_translation_only) == (0.05, True)
     assert s.fit_config(s.finetune, 0).consistency == 0.05 and s.fit_config(s.finetune, 0).consistency_dims == 3
-    assert TrainSettings.from_params({"consistency": {"weight": 1}}).fit_config(s.finetune, 0).consistency_dims == 10
+    every = TrainSettings.from_params({"consistency": {"weight": 1, "translation_only": False}})
+    assert every.fit_config(s.finetune, 0).consistency_dims == 10
     (tmp_path / "meta").mkdir()
     assert resume_key(s, tmp_path) != resume_key(TrainSettings(), tmp_path)
     for bad, words in (({"weight": -1}, "train.consistency.weight: expected a number >= 0"),

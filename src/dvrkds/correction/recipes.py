@@ -92,8 +92,8 @@ class TrainSettings:
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     # the shard phases train on pairs of adjacent frames with their corrections' change penalised
     # (`dvrkds.correction.losses.temporal_consistency`, not the paper's); 0: off, single frames
-    consistency: float = 0.0
-    consistency_translation_only: bool = False
+    consistency: float = 0.03
+    consistency_translation_only: bool = True
 
     @classmethod
     def from_params(cls, p: dict[str, Any], where: str = "params.yaml train") -> "TrainSettings":
