@@ -63,7 +63,7 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   # not the paper's: the shard phases train on pairs of adjacent frames (the jitter and scaling alike for both) and add
   # weight x the squared change of the correction between them (1 mm units; translation_only: theta[0:3]); a label-free
   # regulariser against following one frame's detection noise; inference stays per frame (README); weight 0: off
-  consistency: {weight: 0.03, translation_only: true}
+  consistency: {weight: 0.01, translation_only: true}
 evaluate:
   splits: [test, novel]
   batch_size: 64

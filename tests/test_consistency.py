@@ -119,10 +119,10 @@ def test_training_with_the_penalty_pulls_the_corrections_of_a_pair_together():
 
 
 def test_consistency_settings_from_params(tmp_path):
-    assert (TrainSettings().consistency, TrainSettings().consistency_translation_only) == (0.03, True)
+    assert (TrainSettings().consistency, TrainSettings().consistency_translation_only) == (0.01, True)
     params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
     from_file = TrainSettings.from_params(params["train"])
-    assert (from_file.consistency, from_file.consistency_translation_only) == (0.03, True)  # the code's default is params.yaml's
+    assert (from_file.consistency, from_file.consistency_translation_only) == (0.01, True)  # the code's default is params.yaml's
     s = TrainSettings.from_params({"consistency": {"weight": 0.05, "translation_only": True}})
     assert (s.consistency, s.consistency_translation_only) == (0.05, True)
     assert s.fit_config(s.finetune, 0).consistency == 0.05 and s.fit_config(s.finetune, 0).consistency_dims == 3

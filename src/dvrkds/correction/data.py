@@ -94,7 +94,6 @@ class FrameSet:
             for start in range(0, len(idx), batch_size):
                 yield self.batch(idx[start:start + batch_size], width, height)
 
-
     def adjacent_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """Rows (first (P,), second (P,)) of the pairs of adjacent frames: a frame at an even
         frame_index and the frame after it (frame_index + 1) of the same trajectory. The pairs do

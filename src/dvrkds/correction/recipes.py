@@ -92,7 +92,7 @@ class TrainSettings:
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     # the shard phases train on pairs of adjacent frames with their corrections' change penalised
     # (`dvrkds.correction.losses.temporal_consistency`, not the paper's); 0: off, single frames
-    consistency: float = 0.03
+    consistency: float = 0.01
     consistency_translation_only: bool = True
 
     @classmethod
