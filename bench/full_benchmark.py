@@ -4,9 +4,12 @@ settings), run in a workspace that has no campaign yet, against the target of <=
 
     python bench/full_benchmark.py                 # in the repository root (data/raw must not exist)
     python bench/full_benchmark.py --print         # only print the two commands
+    python bench/full_benchmark.py --environment   # only print what the figures depend on besides the code
 
 Writes data/reports/benchmark_time.json (seconds of simulate and of each stage as the engine
-reports them, the machine) and prints them, with two readings of the 60 minutes: `dvrkds run
+reports them; the machine: its CPU model, the instruction set of torch's CPU kernels and the
+installed versions of the dependencies, since the trained models, and so the tables, change with
+them in the last digits) and prints them, with two readings of the 60 minutes: `dvrkds run
 evaluate` on the campaign (the issue's wording: its demo-size sentence times `dvrkds run evaluate`
 on the demo campaign the same way; simulating the campaign stands in for recording it on the
 robot), and simulate plus that run. The stage output goes to the terminal as it comes, and to
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib.metadata
 import json
 import os
 import platform
@@ -72,9 +76,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workspace", type=Path, default=Path("."))
     ap.add_argument("--print", action="store_true", help="print the two commands and stop")
+    ap.add_argument("--environment", action="store_true", help="print the machine and the dependencies' versions and stop")
     args = ap.parse_args()
     if args.print:
         print("\n".join(commands()))
+        return
+    if args.environment:
+        print(json.dumps(environment(), indent=1))
         return
     root = args.workspace.resolve()
     if (root / "data/raw").exists():
@@ -84,9 +92,45 @@ def main() -> None:
     run_s, lines = _run(RUN, root)
     result = summary(simulate_s, run_s, stage_seconds(lines))
     result.update(date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                  cpus=os.cpu_count(), machine=platform.processor() or platform.machine())
+                  cpus=os.cpu_count(), machine=platform.processor() or platform.machine(), **environment())
     (root / "data/reports/benchmark_time.json").write_text(json.dumps(result, indent=1))
     print("\n" + verdict(result))
+
+
+def _dependency_names() -> list[str]:
+    """The distribution names of the installed dvrkds's dependencies (pyproject.toml's, not the extras')."""
+    requires = importlib.metadata.requires("dvrkds") or []
+    return [re.split(r"[\s<>=!~;\[(]", r, maxsplit=1)[0] for r in requires if "extra ==" not in r]
+
+
+def _cpu_info() -> tuple[str, list[str]]:
+    """The CPU's model name and its vector-instruction flags (avx*, amx*, fma) from /proc/cpuinfo
+    (the platform's processor name and no flags where there is none)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        lines = []
+    fields = dict(line.split(":", 1) for line in lines if ":" in line)
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    flags = sorted(f for f in fields.get("flags", "").split() if f.startswith(("avx", "amx", "fma")))
+    return fields.get("model name") or platform.processor() or platform.machine(), flags
+
+
+def environment() -> dict:
+    """What the figures depend on besides the code: the CPU model, the vector instruction set of
+    torch's CPU kernels (ATEN_CPU_CAPABILITY can lower it), and the installed version of each of
+    dvrkds's dependencies (None where one is not installed)."""
+    import torch
+
+    versions = {}
+    for name in _dependency_names():
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    model, flags = _cpu_info()
+    return {"cpu_model": model, "cpu_vector_flags": flags, "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "python": platform.python_version(), "packages": versions}
 
 
 def summary(simulate_s: float, run_s: float, stages: dict[str, float]) -> dict:

@@ -41,3 +41,17 @@ def test_both_readings_of_the_target_are_reported():
     assert lines[1].startswith("dvrkds run evaluate: 58.3 min") and lines[1].endswith(": met")
     assert lines[2] == "simulate + dvrkds run evaluate: 73.3 min: NOT met"
     assert not full_benchmark.summary(10.0, 3601.0, {})["run_met"]
+
+
+def test_the_environment_names_each_dependency_with_its_installed_version():
+    import importlib.metadata
+
+    import torch
+
+    block = re.search(r"^dependencies = \[(.*?)^\]", (ROOT / "pyproject.toml").read_text(), re.S | re.M).group(1)
+    names = [re.match(r"[A-Za-z0-9_.-]+", d).group(0) for d in re.findall(r'"([^"]+)"', block)]
+    env = full_benchmark.environment()
+    assert list(env["packages"]) == names
+    assert env["packages"] == {n: importlib.metadata.version(n) for n in names}
+    assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert all(f.startswith(("avx", "amx", "fma")) for f in env["cpu_vector_flags"]) and env["cpu_model"]
