@@ -110,8 +110,7 @@ def _cpu_info() -> tuple[str, list[str]]:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         lines = []
-    fields = dict(line.split(":", 1) for line in lines if ":" in line)
-    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in lines if ":" in line)}
     flags = sorted(f for f in fields.get("flags", "").split() if f.startswith(("avx", "amx", "fma")))
     return fields.get("model name") or platform.processor() or platform.machine(), flags
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import re
 import shlex
+from pathlib import Path
 
 from test_stages_common import SRC, cli, cmd, make_ws, out_text
 
@@ -54,4 +55,8 @@ def test_the_environment_names_each_dependency_with_its_installed_version():
     assert list(env["packages"]) == names
     assert env["packages"] == {n: importlib.metadata.version(n) for n in names}
     assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
-    assert all(f.startswith(("avx", "amx", "fma")) for f in env["cpu_vector_flags"]) and env["cpu_model"]
+    assert env["cpu_model"]
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():  # Linux: every vector flag the kernel lists, whatever line it is on
+        listed = {w for w in cpuinfo.read_text().split() if w.startswith(("avx", "amx", "fma"))}
+        assert set(env["cpu_vector_flags"]) == listed
