@@ -49,6 +49,7 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   weight_decay: 1.0e-4
   seeds: [0]            # one model per seed, the lowest validation loss kept
   threads: 2            # torch CPU threads
+  compile: true         # torch.compile the renderer's soft silhouettes in train and evaluate (bench/render_compile.py); false: eager
   device: auto          # auto: CUDA when present (under torchrun, each process its own GPU), else the CPU | cpu | cuda
   methods: [scratch_mono, scratch, finetuned, ablation_no_masks, ablation_no_keypoints, ablation_no_edges, novel_fewshot]
   pretrain: {epochs: 4, samples: 2048, val_samples: 256, scenes: 16, freeze_k_epochs: 1, patience: 2}   # synthetic (finetuned only); scenes: randomly placed setups

@@ -40,9 +40,11 @@ from dvrkds.correction.augment import Jitter, registration_estimate
 from dvrkds.correction.checkpoint import load_model, save_model
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.model import CorrectionNet
-from dvrkds.correction.recipes import Phase, TrainSettings, pretrain, resume_key, shard_phase_batches, synthetic_pool
+from dvrkds.correction.recipes import (Phase, TrainSettings, compile_setting, pretrain, resume_key, shard_phase_batches,
+                                      synthetic_pool)
 from dvrkds.correction.training import fit
 from dvrkds.evaluation.report import network, per_trajectory, summaries, uncorrected
+from dvrkds.render.soft import compile_silhouettes
 
 
 def parse_jitter(text: str) -> Jitter:
@@ -85,6 +87,7 @@ def main() -> None:
             node = node.setdefault(p, {})
         node[leaf] = yaml.safe_load(value)
     settings = TrainSettings.from_params(raw)
+    compile_silhouettes(compile_setting(raw))  # as the train stage
     cfg = settings.model
     shards = args.workspace / "data/shards"
     split = {s: load_frames(shards, s, cfg.image_width, cfg.image_height) for s in ("train", "validation", "test", "novel")}

@@ -21,13 +21,14 @@ import torch
 from dvrkds.correction.checkpoint import load_model, read_config
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.gradient_descent import WARM_STARTS
-from dvrkds.correction.recipes import TrainSettings
+from dvrkds.correction.recipes import TrainSettings, compile_setting
 from dvrkds.correction.training import predict
 from dvrkds.dataset.io import WORK_DIR
 from dvrkds.dataset.reader import ShardReader
 from dvrkds.errors import InputError
 from dvrkds.evaluation import plots, report, speed, tables
 from dvrkds.kinematics.parametrization import theta_to_frames
+from dvrkds.render.soft import compile_silhouettes
 from dvrkds.render.tool_render import hard_masks
 from dvrkds.stages.context import StageContext
 from dvrkds.vision.parallel import pool_started, start_pool, stop_pool
@@ -45,6 +46,7 @@ GD_BOTH = GD.get("other_warm_start", True)
 if not isinstance(GD_BOTH, bool):
     raise InputError(f"params.yaml evaluate.gradient_descent.other_warm_start: {GD_BOTH!r} is not true or false "
                      f"(true: the baseline from the other warm start too, beside it; not a target)")
+compile_silhouettes(compile_setting(ctx.param("train", {})))  # before the fork: the workers' baseline renders too
 start_pool(ctx.jobs)  # gradient descent's trajectories; forked before any threaded work (see dvrkds.vision.parallel)
 GD_WHERE = f"trajectories over {ctx.jobs} worker processes" if pool_started() else "in this process"
 SETTINGS = TrainSettings.from_params(ctx.param("train", {}))

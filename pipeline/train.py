@@ -17,14 +17,16 @@ import torch
 
 from dvrkds.correction.data import load_frames
 from dvrkds.correction.distributed import process_group, training_device, when_all_done, world
-from dvrkds.correction.recipes import TrainSettings, correction_estimate, resume_key, train_method
+from dvrkds.correction.recipes import TrainSettings, compile_setting, correction_estimate, resume_key, train_method
 from dvrkds.errors import InputError
+from dvrkds.render.soft import compile_silhouettes
 from dvrkds.stages.context import StageContext
 
 ctx = StageContext.from_env()
 raw = ctx.param("train", {})
 SETTINGS = TrainSettings.from_params(raw)
 torch.set_num_threads(int(raw.get("threads") or max(1, ctx.jobs)))
+compile_silhouettes(compile_setting(raw))
 SHARDS = ctx.root / "data/shards"
 OUT = ctx.out("data/models")
 

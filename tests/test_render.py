@@ -2,7 +2,12 @@
 of rendered masks, gradients against finite differences, and pose recovery by gradient descent."""
 
 import math
+import os
+import subprocess
+import sys
+import tempfile
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,7 +18,7 @@ from dvrkds.camera import StereoCamera, project_points
 from dvrkds.correction import refine_pose
 from dvrkds.geometry import rotation_angle
 from dvrkds.kinematics import THETA_DIM, theta_to_eef
-from dvrkds.render import hard_masks, rasterize_mask, render_theta
+from dvrkds.render import hard_masks, rasterize_mask, render_theta, soft
 from dvrkds.sim import Scene
 from dvrkds.tool import LND_KEYPOINTS, lnd_mesh
 
@@ -157,6 +162,54 @@ def test_keypoint_and_line_gradients_match_finite_differences(scene):
     # the jaw moves only the jaw keypoints
     moved = J[:, 9].reshape(-1)[: 2 * 2 * len(LND_KEYPOINTS)].reshape(2, -1, 2).abs().sum((0, 2)) > 0
     assert moved.tolist() == [k.name.startswith("jaw") for k in LND_KEYPOINTS]
+
+
+def test_compiled_silhouettes_and_their_gradients_equal_the_eager_ones(scene):
+    """In float64 to rounding; in float32 (training's) no farther from float64 than eager float32 is."""
+    cam = scene.camera.scaled(0.25)
+    theta64 = scene.theta(*_poses(scene, n=3))
+    target = render_theta(theta64 + 0.01, cam).silhouettes
+
+    def silhouettes_and_gradient(theta0):
+        theta = theta0.clone().requires_grad_(True)
+        sil = render_theta(theta, cam).silhouettes
+        ((sil - target.to(sil)) ** 2).sum().backward()
+        return sil.detach().double(), theta.grad
+
+    eager, eager32 = silhouettes_and_gradient(theta64), silhouettes_and_gradient(theta64.float())
+    try:
+        soft.compile_silhouettes(True)
+        compiled, compiled32 = silhouettes_and_gradient(theta64), silhouettes_and_gradient(theta64.float())
+        assert soft.silhouettes_compiled(), "torch.compile failed here: see the warning printed"
+    finally:
+        soft.compile_silhouettes(False)
+    assert float(eager[0].max()) > 0.99 and float(eager[1].abs().min()) > 0
+    torch.testing.assert_close(compiled[0], eager[0], rtol=0, atol=1e-9)
+    torch.testing.assert_close(compiled[1], eager[1], rtol=1e-6, atol=1e-9 * float(eager[1].abs().max()))
+    eager32_error = float((eager32[0] - eager[0]).abs().max())
+    assert float((compiled32[0] - eager[0]).abs().max()) <= 2 * eager32_error + 1e-4
+    torch.testing.assert_close(compiled32[1].double(), eager[1], rtol=0.02, atol=0.01 * float(eager[1].abs().max()))
+
+
+def test_without_a_cxx_compiler_the_silhouettes_warn_once_and_render_eagerly(scene):
+    """A real failure: inductor pointed at a compiler that does not exist, with an empty cache."""
+    script = (
+        "import torch\n"
+        "from dvrkds.render import render_theta, soft\n"
+        "from dvrkds.sim import Scene\n"
+        "scene = Scene(); cam = scene.camera.scaled(0.125); theta = scene.theta(*scene.state()).float()\n"
+        "eager = render_theta(theta, cam).silhouettes\n"
+        "soft.compile_silhouettes(True)\n"
+        "first, second = render_theta(theta, cam).silhouettes, render_theta(theta, cam).silhouettes\n"
+        "print(soft.silhouettes_compiled(), bool(torch.equal(first, eager)), bool(torch.equal(second, eager)))\n"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "CXX": str(Path(cache) / "no-such-g++"), "TORCHINDUCTOR_CACHE_DIR": cache}
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["False", "True", "True"]
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("warning: torch.compile")]
+    assert len(warnings) == 1 and "no-such-g++" in warnings[0] and "train.compile: false" in warnings[0]
 
 
 def test_gradients_reach_the_camera(scene):

@@ -269,6 +269,19 @@ def test_train_settings_overrides_take_effect():
     assert s.fit_config(s.fewshot, seed=0).lr == 5e-5  # a phase's own lr wins
 
 
+def test_the_compile_setting_defaults_to_on_and_refuses_a_non_boolean():
+    import yaml
+
+    from dvrkds.correction.recipes import compile_setting
+
+    assert compile_setting({}) is True and compile_setting(None) is True
+    assert compile_setting({"compile": False}) is False
+    assert compile_setting(yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["train"]) is True
+    assert TrainSettings.from_params({"compile": False}) == TrainSettings()  # a setting of the process, not of training
+    with pytest.raises(InputError, match=r"params.yaml train.compile: 'yes' is not true or false"):
+        compile_setting({"compile": "yes"})
+
+
 @pytest.mark.parametrize("params, names", [
     ({"bogus": 1}, ["bogus"]),
     ({"loss": {"masks": 1.0}}, ["loss", "masks"]),

@@ -143,7 +143,8 @@ class TrainSettings:
         seeds = p.pop("seeds", list(d.seeds))
         seeds = tuple(int(s) for s in (seeds if isinstance(seeds, (list, tuple)) else range(int(seeds))))
         simple = {k: p.pop(k) for k in ("sigma", "batch_size", "lr", "weight_decay", "device") if k in p}
-        p.pop("threads", None)
+        p.pop("threads", None)  # the stages' settings of this process (`compile_setting`)
+        p.pop("compile", None)
         if p:
             raise InputError(f"{where}: unknown key(s) {', '.join(sorted(p))}")
         try:
@@ -179,6 +180,16 @@ def resume_key(settings: TrainSettings, shards: Path) -> str:
         if (Path(shards) / "meta" / name).is_file():
             h.update((Path(shards) / "meta" / name).read_bytes())
     return h.hexdigest()[:12]
+
+
+def compile_setting(p: dict[str, Any] | None, where: str = "params.yaml train") -> bool:
+    """params.yaml train.compile (default true): whether the train and evaluate stages fuse the soft
+    silhouettes with torch.compile (`dvrkds.render.soft.compile_silhouettes`)."""
+    value = (p or {}).get("compile", True)
+    if not isinstance(value, bool):
+        raise InputError(f"{where}.compile: {value!r} is not true or false (true: torch.compile the renderer's "
+                         f"soft silhouettes, false: run them eagerly)")
+    return value
 
 
 def _consistency(value: Any, default: "TrainSettings", where: str) -> tuple[float, bool]:

@@ -7,9 +7,18 @@ sigmoid of it with width `sigma` (pixels) gives the soft occupancy, and capsules
 probabilistic union 1 - prod(1 - occupancy) (the soft-rasteriser aggregation of Liu et al. 2019).
 Everything is dot products between rays and segment ends, so one matmul per image does most of
 the work and gradients reach the segment ends, hence every pose parameter and the camera.
+
+Those are some twenty elementwise passes over (B, capsules, pixels) tensors, forward and as many
+backward, so the silhouettes are most of a training step. `compile_silhouettes(True)` has
+`torch.compile` fuse them (the train and evaluate stages turn it on, params.yaml
+`train.compile`): `bench/render_compile.py` measures it side by side. Where compiling fails (no
+C++ compiler, say), one warning line is printed and the eager functions are used.
 """
 
 from __future__ import annotations
+
+import sys
+from typing import Callable
 
 import torch
 
@@ -71,6 +80,65 @@ def capsule_signed_distance(
     return (torch.sqrt(dist2) - radii[:, None]) * (focal / depth)
 
 
+def silhouette_occupancy(
+    endpoints: torch.Tensor, radii: torch.Tensor, rays: torch.Tensor, focal: float, sigma: float
+) -> torch.Tensor:
+    """Soft occupancy of the union of capsules seen from the origin.
+
+    Args:
+        endpoints: (B, P, 2, 3) segment ends relative to the camera centre; radii: (P,);
+        rays: (N, 3); focal: px; sigma: boundary width (px).
+
+    Returns:
+        (B, N) occupancy in [0, 1].
+    """
+    sd = capsule_signed_distance(endpoints, radii, rays, focal)
+    # log(1 - occupancy) summed over capsules = union; logsigmoid keeps it stable.
+    log_empty = torch.nn.functional.logsigmoid(sd / sigma).sum(dim=1)
+    return -torch.expm1(log_empty)
+
+
+_Occupancy = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, float, float], torch.Tensor]
+_compiled: _Occupancy | None = None  # None: eager
+_compiled_checked = False  # whether the compiled function has run once (and so compiles here)
+
+
+def compile_silhouettes(enabled: bool) -> None:
+    """Whether `soft_silhouettes` runs a `torch.compile`d `silhouette_occupancy` (for this process).
+
+    The first call of each input shape kind compiles (tens of seconds cold, a few seconds from
+    torch's on-disk cache); the results equal the eager ones to float rounding."""
+    global _compiled, _compiled_checked
+    if not enabled:
+        _compiled, _compiled_checked = None, False
+    elif _compiled is None:
+        _compiled = torch.compile(silhouette_occupancy, dynamic=True)
+        _compiled_checked = False
+
+
+def silhouettes_compiled() -> bool:
+    return _compiled is not None
+
+
+def _occupancy(endpoints: torch.Tensor, radii: torch.Tensor, rays: torch.Tensor, focal: float, sigma: float) -> torch.Tensor:
+    global _compiled, _compiled_checked
+    if _compiled is None:
+        return silhouette_occupancy(endpoints, radii, rays, focal, sigma)
+    if _compiled_checked:
+        return _compiled(endpoints, radii, rays, focal, sigma)
+    try:
+        out = _compiled(endpoints, radii, rays, focal, sigma)
+    except Exception as exc:  # noqa: BLE001 - a compiler missing or failing; the eager call below re-raises input errors
+        out = silhouette_occupancy(endpoints, radii, rays, focal, sigma)
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        print(f"warning: torch.compile of the soft silhouettes failed ({type(exc).__name__}: {reason}); "
+              f"rendering without it (params.yaml train.compile: false skips the attempt)", file=sys.stderr, flush=True)
+        _compiled = None
+        return out
+    _compiled_checked = True
+    return out
+
+
 def soft_silhouettes(
     endpoints: torch.Tensor,
     radii: torch.Tensor,
@@ -95,9 +163,6 @@ def soft_silhouettes(
     out = []
     for side in sides:
         eye = camera_eye(camera, side, endpoints)
-        sd = capsule_signed_distance(endpoints - eye, radii, rays, camera.fx)
-        # log(1 - occupancy) summed over capsules = union; logsigmoid keeps it stable.
-        log_empty = torch.nn.functional.logsigmoid(sd / sigma).sum(dim=1)
-        out.append(-torch.expm1(log_empty))
+        out.append(_occupancy(endpoints - eye, radii, rays, camera.fx, sigma))
     B = endpoints.shape[0]
     return torch.stack(out, dim=1).reshape(B, len(sides), camera.height, camera.width)
