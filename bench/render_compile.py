@@ -1,8 +1,9 @@
 """What `torch.compile` of the soft silhouettes (params.yaml train.compile) gives, side by side in
 one run: a training step of the correction network (batch 32, stereo, forward, backward and
-Adam, as the train stage runs it) and a gradient-descent iteration of the baseline (batch 1,
-float64, one thread, as the evaluate stage's workers run it), each eager and compiled on the same
-inputs, with the compile time and the largest difference of the loss and the gradients.
+Adam, as the train stage runs it), a network frame at batch 1 (its theta_obs rendering included,
+as the speed table times it) and a gradient-descent iteration of the baseline (batch 1, float64,
+one thread, as the evaluate stage's workers run it), each eager and compiled on the same inputs,
+with the compile time and the largest difference of the loss, the gradients and the estimates.
 
     python bench/render_compile.py [--steps 10] [--iterations 40] [--threads 2]
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import time
 
 import torch
@@ -19,7 +21,7 @@ from dvrkds.correction.gradient_descent import refine_pose
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.recipes import TrainSettings, synthetic_pool
-from dvrkds.correction.training import corrector_loss
+from dvrkds.correction.training import corrector_loss, predict
 from dvrkds.render import soft
 from dvrkds.render.tool_render import ToolRender
 
@@ -48,6 +50,17 @@ def gradient(model: CorrectionNet, batch, weights: LossWeights) -> torch.Tensor:
     loss, _ = corrector_loss(model, batch, weights, 1.0)
     loss.mean().backward()
     return torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+
+
+def network_seconds(model: CorrectionNet, frames, rounds: int = 3) -> tuple[float, torch.Tensor]:
+    """Seconds per batch-1 frame of the network (after 10 untimed frames) and its estimates."""
+    with torch.no_grad():
+        for f in frames[:10]:
+            predict(model, f)
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            estimates = [predict(model, f) for f in frames]
+    return (time.perf_counter() - t0) / (rounds * len(frames)), torch.cat(estimates)
 
 
 def refine_seconds(batch, weights: LossWeights, iterations: int) -> tuple[float, torch.Tensor]:
@@ -96,6 +109,18 @@ def main() -> None:
     print(f"  loss after {args.steps + 1} steps: eager {eager_losses[-1]:.6f}, compiled {compiled_losses[-1]:.6f}; "
           f"largest gradient difference {float((eager_grad - compiled_grad).abs().max()):.2e} "
           f"(largest gradient {float(eager_grad.abs().max()):.2e})")
+
+    frames = [dataclasses.replace(batches[1], masks=batches[1].masks[i:i + 1], keypoints=batches[1].keypoints[i:i + 1],
+                                  lines=batches[1].lines[i:i + 1], theta_obs=batches[1].theta_obs[i:i + 1], theta_true=None)
+              for i in range(len(batches[1].theta_obs))]
+    soft.compile_silhouettes(False)
+    eager_frame, eager_hat = network_seconds(model, frames)
+    soft.compile_silhouettes(True)
+    network_seconds(model, frames[:2], rounds=1)
+    compiled_frame, compiled_hat = network_seconds(model, frames)
+    print(f"network frame (batch 1, stereo, {args.threads} threads, theta_obs rendering included): eager "
+          f"{1e3 * eager_frame:.2f} ms, compiled {1e3 * compiled_frame:.2f} ms, ratio {compiled_frame / eager_frame:.2f}; "
+          f"largest difference of theta_hat {float((eager_hat - compiled_hat).abs().max()):.2e}")
 
     torch.set_num_threads(1)
     soft.compile_silhouettes(False)
