@@ -54,6 +54,9 @@ train:                  # the correction network (paper II.B-II.F; dvrkds.correc
   methods: [scratch_mono, scratch, finetuned, ablation_no_masks, ablation_no_keypoints, ablation_no_edges, novel_fewshot]
   pretrain: {epochs: 4, samples: 2048, val_samples: 256, scenes: 16, freeze_k_epochs: 1, patience: 2}   # synthetic (finetuned only); scenes: randomly placed setups
   finetune: {epochs: 4, patience: 2, replay: 0}   # on the train shards (every method); replay: synthetic batches per shard batch (finetuned)
+  # every phase also takes schedule (constant | cosine: the lr annealed to 0 over epochs x steps) and average (decay per
+  # step of a moving average of the weights, which is then what is validated and kept; 0: off). Both off here: the demo's
+  # shard phases are shorter than the average's window; the full benchmark's fine-tune takes average 0.995 (README)
   fewshot: {trajectories: 1, epochs: 3, patience: 2}   # novel_fewshot: on the first N novel trajectories
   # the shard phases add a uniform +/- hand-eye offset to theta_obs of `fraction` of the training frames
   # (label-free: the references stay the images'), so the correction is read from the images; off: fraction 0;

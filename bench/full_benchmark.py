@@ -34,7 +34,7 @@ from pathlib import Path
 SIMULATE = ["simulate", "data/raw", "-n", "10", "--duration", "30", "--novel", "4", "-j", "2"]
 SETTINGS = [
     "train.pretrain.samples=8192", "train.pretrain.epochs=8", "train.pretrain.patience=3",
-    "train.finetune={epochs: 4, patience: 2, steps: 300}",
+    "train.finetune={epochs: 4, patience: 2, steps: 300, average: 0.995}",
     "train.fewshot={trajectories: 1, epochs: 3, patience: 2, steps: 100}",
     "evaluate.speed.frames=1800", "evaluate.speed.gd_frames=1800", "evaluate.gradient_descent.other_warm_start=false",
 ]

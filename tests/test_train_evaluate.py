@@ -232,6 +232,120 @@ def test_interrupted_and_resumed_training_equals_the_uninterrupted_run(scene, tm
         assert torch.allclose(third.state_dict()[k], v, rtol=1e-5, atol=1e-6), k
 
 
+class _Killed(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_with_its_learning_rate_schedule_and_weight_average(scene, tmp_path):
+    train, val = _frame_batches(scene, 11, 2), _frame_batches(scene, 12, 1)
+    cfg = FitConfig(epochs=3, patience=10, lr=1e-3, weights=WEIGHTS, schedule="cosine", average=0.5, max_steps_per_epoch=2)
+    calls: list[int] = []
+
+    def new_model(seed=0):
+        torch.manual_seed(seed)
+        return CorrectionNet(ModelConfig(**TINY))
+
+    def batches(kill_at=None):
+        def train_batches(epoch):
+            if epoch == kill_at:  # killed after the previous epoch's state was written
+                raise _Killed
+            calls.append(epoch)
+            return iter(train if epoch % 2 == 0 else train[::-1])
+        return train_batches
+
+    full = new_model()
+    r_full = fit(full, batches(), lambda: iter(val), cfg, resume=tmp_path / "full")
+    stem = tmp_path / "killed"
+    with pytest.raises(_Killed):
+        fit(new_model(), batches(kill_at=2), lambda: iter(val), cfg, resume=stem)
+    calls.clear()
+    resumed = new_model(seed=123)
+    r_resumed = fit(resumed, batches(), lambda: iter(val), cfg, resume=stem)
+    assert calls == [2]
+    assert np.allclose(r_resumed.val_loss, r_full.val_loss, rtol=1e-5, atol=1e-7)
+    assert r_resumed.best_epoch == r_full.best_epoch
+    for k, v in full.state_dict().items():
+        assert torch.allclose(resumed.state_dict()[k], v, rtol=1e-5, atol=1e-6), k
+    a, b = load_file(str(tmp_path / "full.safetensors")), load_file(str(stem.with_suffix(".safetensors")))
+    assert any(k.startswith("average.") for k in a) and set(a) == set(b)
+    for k in a:
+        assert torch.allclose(b[k].double(), a[k].double(), rtol=1e-5, atol=1e-6), k
+
+
+def test_the_cosine_schedule_anneals_the_learning_rate_of_each_step(scene):
+    from dvrkds.correction.training import scheduled_lr
+
+    assert scheduled_lr(1e-3, "constant", 3, 5, 4, 10) == 1e-3
+    assert math.isclose(scheduled_lr(1e-3, "cosine", 0, 0, 4, 10), 1e-3)
+    assert math.isclose(scheduled_lr(1e-3, "cosine", 2, 0, 4, 10), 0.5e-3)
+    assert math.isclose(scheduled_lr(1e-3, "cosine", 1, 5, 4, 10), 1e-3 * 0.5 * (1 + math.cos(math.pi * 1.5 / 4)))
+    assert math.isclose(scheduled_lr(1e-3, "cosine", 3, 7, 4, None), 1e-3 * 0.5 * (1 + math.cos(math.pi * 3 / 4)))  # per epoch
+    with pytest.raises(ValueError, match="linear"):
+        scheduled_lr(1e-3, "linear", 0, 0, 4, 10)
+    # fit sets it before every step: the lr each step ran with, read when the next batch (or the end) is asked for
+    train, val = _frame_batches(scene, 11, 3), _frame_batches(scene, 12, 1)
+    torch.manual_seed(0)
+    model = CorrectionNet(ModelConfig(**TINY))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    used: list[float] = []
+
+    def train_batches(epoch):
+        for b in train:
+            yield b
+            used.append(opt.param_groups[0]["lr"])
+
+    fit(model, train_batches, lambda: iter(val), FitConfig(epochs=2, patience=10, lr=1e-3, weights=WEIGHTS,
+                                                          schedule="cosine", max_steps_per_epoch=3), optimizer=opt)
+    expected = [1e-3 * 0.5 * (1 + math.cos(math.pi * (e + s / 3) / 2)) for e in range(2) for s in range(3)]
+    assert np.allclose(used, expected, rtol=1e-9, atol=0)
+
+
+def test_the_weight_average_is_what_fit_validates_and_keeps(scene):
+    from dvrkds.correction.training import WeightAverage, evaluate_loss
+
+    lin = torch.nn.BatchNorm1d(2)  # a float parameter and an integer buffer
+    avg = WeightAverage(lin, 0.75)
+    with torch.no_grad():
+        lin.weight.copy_(torch.tensor([5.0, -3.0]))
+    lin.num_batches_tracked.fill_(7)
+    avg.update(lin)
+    assert torch.allclose(avg.state["weight"], torch.tensor([0.75 * 1 + 0.25 * 5, 0.75 * 1 + 0.25 * -3]))
+    assert int(avg.state["num_batches_tracked"]) == 7
+    with pytest.raises(ValueError):
+        WeightAverage(lin, 1.0)
+
+    train, val = _frame_batches(scene, 11, 3), _frame_batches(scene, 12, 1)
+
+    def run(average):
+        torch.manual_seed(0)
+        model = CorrectionNet(ModelConfig(**TINY))
+        live: list[dict] = []  # the weights after each step, read when the next batch (or the end) is asked for
+
+        def train_batches(epoch):
+            for b in train:
+                yield b
+                live.append({k: v.detach().clone() for k, v in model.state_dict().items()})
+
+        init = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        r = fit(model, train_batches, lambda: iter(val), FitConfig(epochs=2, patience=10, lr=1e-3, weights=WEIGHTS,
+                                                                   average=average))
+        return model, r, init, live
+
+    plain, r_plain, _, _ = run(0.0)
+    model, r, init, live = run(0.5)
+    # what it reports as the best validation loss is the loss of the weights it returns
+    assert math.isclose(evaluate_loss(model, iter(val), WEIGHTS, 1.0), r.best_val, rel_tol=1e-5)
+    assert math.isclose(evaluate_loss(plain, iter(val), WEIGHTS, 1.0), r_plain.best_val, rel_tol=1e-5)
+    # and they are the moving average of the live weights up to the end of the best epoch, by hand
+    assert len(live) == 2 * len(train)
+    expected = {k: v.clone() for k, v in init.items()}
+    for w in live[:len(train) * (r.best_epoch + 1)]:
+        expected = {k: 0.5 * v + 0.5 * w[k] if v.is_floating_point() else w[k] for k, v in expected.items()}
+    for k, v in model.state_dict().items():
+        assert torch.allclose(v, expected[k], rtol=1e-5, atol=1e-7), k
+    assert not torch.allclose(model.state_dict()["mlp.0.weight"], plain.state_dict()["mlp.0.weight"])
+
+
 # ---- 3. train settings -----------------------------------------------------------------------------
 
 def test_train_settings_defaults():
@@ -267,6 +381,21 @@ def test_train_settings_overrides_take_effect():
     fc = s.fit_config(s.finetune, seed=2)
     assert (fc.epochs, fc.lr, fc.patience, fc.seed, fc.weights) == (2, 1e-3, d.finetune.patience, 2, s.loss)
     assert s.fit_config(s.fewshot, seed=0).lr == 5e-5  # a phase's own lr wins
+
+
+def test_a_phases_schedule_and_weight_average_reach_fit_and_bad_ones_are_refused():
+    s = TrainSettings.from_params({"finetune": {"schedule": "cosine", "average": "0.99"}})
+    fc = s.fit_config(s.finetune, seed=0)
+    assert (fc.schedule, fc.average) == ("cosine", 0.99)
+    fp = s.fit_config(s.pretrain, seed=0)
+    assert (fp.schedule, fp.average) == (TrainSettings().pretrain.schedule, TrainSettings().pretrain.average)
+    for phase, value, key in [("finetune", {"schedule": "linear"}, "finetune.schedule"),
+                              ("fewshot", {"average": 1.0}, "fewshot.average"),
+                              ("pretrain", {"average": -0.1}, "pretrain.average"),
+                              ("finetune", {"average": True}, "finetune.average"),
+                              ("finetune", {"average": "often"}, "finetune.average")]:
+        with pytest.raises(InputError, match=rf"params.yaml train.{key}: expected"):
+            TrainSettings.from_params({phase: value})
 
 
 def test_the_compile_setting_defaults_to_on_and_refuses_a_non_boolean():

@@ -71,13 +71,16 @@ def load_model(folder: Path | str, device: str | torch.device = "cpu") -> Correc
 # ---- resumable training state --------------------------------------------------------------------
 
 def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.Tensor],
-                optimizer: torch.optim.Optimizer, progress: dict[str, Any]) -> None:
+                optimizer: torch.optim.Optimizer, average: Any, progress: dict[str, Any]) -> None:
     """path.safetensors: everything `fit` needs to continue after the epoch just done (one file,
-    replaced atomically, so tensors and counters always belong to the same epoch)."""
+    replaced atomically, so tensors and counters always belong to the same epoch); `average`: the
+    `training.WeightAverage` of the run, or None."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     tensors.update({f"best.{k}": v for k, v in best_state.items()})
+    if average is not None:
+        tensors.update({f"average.{k}": v for k, v in average.state.items()})
     opt = optimizer.state_dict()
     for idx, state in opt["state"].items():
         for name, value in state.items():
@@ -86,9 +89,10 @@ def save_resume(path: Path, model: torch.nn.Module, best_state: dict[str, torch.
     _atomic_save(tensors, path.with_suffix(".safetensors"), {"format": "dvrkds-resume", "state": meta})
 
 
-def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> tuple[dict, dict[str, Any]] | None:
-    """Restore model and optimizer from `save_resume`'s file; (best_state, progress), or None when
-    there is no state to resume from."""
+def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                average: Any = None) -> tuple[dict, dict[str, Any]] | None:
+    """Restore model, optimizer and the weight average (when given) from `save_resume`'s file;
+    (best_state, progress), or None when there is no state to resume from."""
     st = Path(path).with_suffix(".safetensors")
     if not st.is_file():
         return None
@@ -100,6 +104,12 @@ def load_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optim
         tensors = {k: fh.get_tensor(k) for k in fh.keys()}
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
+    if average is not None:
+        averaged = {k[8:]: v for k, v in tensors.items() if k.startswith("average.")}
+        if not averaged:
+            raise InputError(f"{st}: this training state has no weight average, but train.*.average is set; "
+                             "delete it to start the training afresh")
+        average.state = averaged
     state: dict[int, dict[str, torch.Tensor]] = {}
     for k, v in tensors.items():
         if k.startswith("opt."):

@@ -39,7 +39,7 @@ from dvrkds.correction.data import FrameSet
 from dvrkds.correction.distributed import training_device, world, wrap
 from dvrkds.correction.losses import LossWeights
 from dvrkds.correction.model import CorrectionNet, ModelConfig
-from dvrkds.correction.training import FitConfig, FitResult, FrameBatch, fit
+from dvrkds.correction.training import SCHEDULES, FitConfig, FitResult, FrameBatch, fit
 from dvrkds.errors import InputError
 from dvrkds.kinematics.parametrization import THETA_DIM
 
@@ -64,6 +64,8 @@ class Phase:
     lr: float | None = None  # None: the common lr
     steps: int | None = None  # at most this many batches per epoch (None: all), for large campaigns
     replay: float = 0.0  # finetune of `finetuned`: synthetic pretraining batches per shard batch (0: none)
+    schedule: str = "constant"  # the learning rate: constant | cosine (annealed to 0 over epochs x steps)
+    average: float = 0.0  # decay per step of the weights' moving average, which is validated and kept (0: off)
 
 
 @dataclass
@@ -130,6 +132,12 @@ class TrainSettings:
         if not _converts(float, fine.replay) or isinstance(fine.replay, bool) or float(fine.replay) < 0:
             raise InputError(f"{where}.finetune.replay: expected a number >= 0 (synthetic batches per shard batch), got {fine.replay!r}")
         fine = dataclasses.replace(fine, replay=float(fine.replay))
+        for name, ph in (("pretrain", pre), ("finetune", fine), ("fewshot", few)):
+            if ph.schedule not in SCHEDULES:
+                raise InputError(f"{where}.{name}.schedule: expected one of {', '.join(SCHEDULES)}, got {ph.schedule!r}")
+            if isinstance(ph.average, bool) or not _converts(float, ph.average) or not 0.0 <= float(ph.average) < 1.0:
+                raise InputError(f"{where}.{name}.average: expected a decay in [0, 1) (0: no weight average), got {ph.average!r}")
+        pre, fine, few = (dataclasses.replace(ph, average=float(ph.average)) for ph in (pre, fine, few))
         methods = p.pop("methods", d.methods)
         if not isinstance(methods, (list, tuple)):
             raise InputError(f"{where}.methods: expected a list of method names, got {methods!r}")
@@ -165,7 +173,8 @@ class TrainSettings:
         return FitConfig(epochs=phase.epochs, lr=self.lr if phase.lr is None else phase.lr, weight_decay=self.weight_decay,
                          patience=phase.patience, freeze_k_epochs=phase.freeze_k_epochs, sigma=self.sigma,
                          weights=self.loss, seed=seed, max_steps_per_epoch=phase.steps, consistency=self.consistency,
-                         consistency_dims=3 if self.consistency_translation_only else THETA_DIM)
+                         consistency_dims=3 if self.consistency_translation_only else THETA_DIM,
+                         schedule=phase.schedule, average=phase.average)
 
 
 def resume_key(settings: TrainSettings, shards: Path) -> str:

@@ -142,6 +142,54 @@ class FitConfig:
     seed: int = 0  # dropout and shuffling of epoch e draw from seed and e (so a resumed run is the same run)
     consistency: float = 0.0  # weight of `temporal_consistency` on paired batches (0: off)
     consistency_dims: int = 10  # its leading theta components (3: translation only)
+    schedule: str = "constant"  # constant | cosine: lr annealed to 0 over epochs x max_steps_per_epoch steps
+    average: float = 0.0  # decay per step of an exponential moving average of the weights (0: off); when
+    # on, the averaged weights are the ones validated, early-stopped on and returned
+
+
+SCHEDULES = ("constant", "cosine")
+
+
+def scheduled_lr(lr: float, schedule: str, epoch: int, step: int, epochs: int, steps_per_epoch: int | None) -> float:
+    """The learning rate of a step: `lr` (constant), or cosine-annealed from lr towards 0 over the
+    run's epochs x steps_per_epoch steps (per epoch when the number of steps is not fixed)."""
+    if schedule == "constant":
+        return lr
+    if schedule != "cosine":
+        raise ValueError(f"unknown learning-rate schedule {schedule!r} ({', '.join(SCHEDULES)})")
+    done = epoch + (step / steps_per_epoch if steps_per_epoch else 0.0)
+    return lr * 0.5 * (1.0 + math.cos(math.pi * min(done / max(epochs, 1), 1.0)))
+
+
+class WeightAverage:
+    """Exponential moving average of a model's weights (floating-point parameters and buffers),
+    updated after each optimiser step: avg <- decay avg + (1 - decay) weights. It starts from the
+    weights it is given (a fine-tune: the pretrained model's). The average of the last ~1 / (1 -
+    decay) steps has less of the last steps' gradient noise than the weights themselves."""
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"the weight average's decay must be in (0, 1), got {decay}")
+        self.decay = decay
+        self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        for k, v in model.state_dict().items():
+            avg = self.state[k]
+            if avg.is_floating_point():
+                avg.lerp_(v.detach(), 1.0 - self.decay)
+            else:
+                avg.copy_(v)
+
+    def evaluate(self, model: torch.nn.Module, measure: Callable[[], float]) -> float:
+        """measure() with the averaged weights loaded into model; its own weights are put back."""
+        live = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        model.load_state_dict(self.state)
+        try:
+            return measure()
+        finally:
+            model.load_state_dict(live)
 
 
 @dataclass
@@ -212,7 +260,9 @@ def fit(
     forward: torch.nn.Module | None = None,
 ) -> FitResult:
     """Adam (lr, weight decay) with early stopping on the validation loss; k frozen for the first
-    `freeze_k_epochs` epochs. Returns the curves and the best model's state (also loaded).
+    `freeze_k_epochs` epochs; the learning rate follows `cfg.schedule`; with `cfg.average` the
+    moving average of the weights is validated and kept. Returns the curves and the best model's
+    state (also loaded).
 
     Args:
         train_batches: epoch -> that epoch's (shuffled) training batches.
@@ -232,7 +282,8 @@ def fit(
     train_curve: list[float] = []
     val_curve: list[float] = []
     stale, start = 0, 0
-    restored = load_resume(Path(resume), model, opt) if resume is not None else None
+    averager = WeightAverage(model, cfg.average) if cfg.average else None
+    restored = load_resume(Path(resume), model, opt, averager) if resume is not None else None
     if restored is not None:
         best_state, prog = restored
         train_curve, val_curve = list(prog["train_loss"]), list(prog["val_loss"])
@@ -250,6 +301,8 @@ def fit(
             if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
                 break
             batch = batch.to(device)
+            for group in opt.param_groups:
+                group["lr"] = scheduled_lr(cfg.lr, cfg.schedule, epoch, step, cfg.epochs, cfg.max_steps_per_epoch)
             loss, theta_hat = corrector_loss(net, batch, cfg.weights, cfg.sigma)
             objective = loss.mean()
             if cfg.consistency and batch.paired:  # a regulariser: the curves and validation keep the image loss
@@ -262,22 +315,26 @@ def fit(
             if frozen:
                 model.log_k.grad = None
             opt.step()
+            if averager is not None:
+                averager.update(model)
             total += float(loss.detach().sum())
             n += len(loss)
         total, n = _all_sum([total, float(n)])
         train_curve.append(total / max(n, 1))
-        val = evaluate_loss(model, val_batches(), cfg.weights, cfg.sigma)
+        measure = lambda: evaluate_loss(model, val_batches(), cfg.weights, cfg.sigma)  # noqa: E731
+        val = measure() if averager is None else averager.evaluate(model, measure)
         val_curve.append(val)
         if on_epoch:
             on_epoch(epoch, train_curve[-1], val)
         if val < best_val:
             best_val, best_epoch, stale = val, epoch, 0
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            kept = model.state_dict() if averager is None else averager.state
+            best_state = {k: v.detach().clone() for k, v in kept.items()}
         else:
             stale += 1
         stop = stale >= cfg.patience
         if resume is not None and _is_main_process():  # the replicas are identical: one state for all
-            save_resume(Path(resume), model, best_state, opt, {
+            save_resume(Path(resume), model, best_state, opt, averager, {
                 "epoch": epoch, "train_loss": train_curve, "val_loss": val_curve, "best_val": best_val,
                 "best_epoch": best_epoch, "stale": stale, "stopped": stop})
         if stop:
