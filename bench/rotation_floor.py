@@ -47,14 +47,19 @@ def turned(T: np.ndarray, R_true: np.ndarray, groups: list[np.ndarray], labelled
     return out
 
 
-def geodesic(T_hat: np.ndarray, T_true: np.ndarray, trajectory: np.ndarray, labelled: np.ndarray) -> tuple[float, list[float]]:
-    """Mean across trajectories of the geodesic RMSE (deg) over labelled frames, and the per-trajectory values."""
-    per = []
-    for t in dict.fromkeys(trajectory.tolist()):
-        rows = np.flatnonzero((trajectory == t) & labelled)
-        if len(rows):
-            per.append(trajectory_metrics(T_hat[rows], T_true[rows])["rot_rmse_geodesic"])
-    return float(np.mean(per)), per
+def geodesic(T_hat: np.ndarray, frames, labelled: np.ndarray) -> tuple[list[float], list[float]]:
+    """Per trajectory: the geodesic RMSE (deg) over its labelled frames, and its reduction (%)
+    against the uncorrected estimate's (the evaluate stage's tables average both across trajectories)."""
+    per, reduction = [], []
+    for t in frames.trajectories():
+        rows = np.flatnonzero((frames.trajectory == t) & labelled)
+        if len(rows) < 2:  # as `dvrkds.evaluation.report.per_trajectory`
+            continue
+        g = trajectory_metrics(T_hat[rows], frames.T_gt[rows])["rot_rmse_geodesic"]
+        base = trajectory_metrics(frames.T_obs[rows], frames.T_gt[rows])["rot_rmse_geodesic"]
+        per.append(g)
+        reduction.append(100.0 * (1.0 - g / base))
+    return per, reduction
 
 
 def main() -> None:
@@ -86,13 +91,12 @@ def main() -> None:
             raise InputError(f"{path}: {len(T_hat)} frames, the shards' {args.split} split has {len(frames)}; "
                              "the predictions are of other shards, run `dvrkds run evaluate` again")
         rows.append((method, T_hat))
-    base, _ = geodesic(frames.T_obs, frames.T_gt, frames.trajectory, ok)
     print(f"{args.split} split, {len(trajectories)} trajectories, {int(ok.sum())} labelled frames; geodesic RMSE of T_cam_eef")
-    print("| estimate | geodesic (mean across trajectories) | reduction | per trajectory |")
+    print("| estimate | geodesic, mean across trajectories | its reduction, mean across trajectories | per trajectory (deg) |")
     print("|---|---|---|---|")
     for name, T in rows:
-        mean, per = geodesic(T, frames.T_gt, frames.trajectory, ok)
-        print(f"| {name} | {mean:.2f}° | {100 * (1 - mean / base):.1f} % | {' '.join(f'{x:.1f}' for x in per)} |")
+        per, reduction = geodesic(T, frames, ok)
+        print(f"| {name} | {np.mean(per):.2f}° | {np.mean(reduction):.1f} % | {' '.join(f'{x:.1f}' for x in per)} |")
 
 
 if __name__ == "__main__":
