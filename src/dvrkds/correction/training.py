@@ -301,8 +301,9 @@ def fit(
             if cfg.max_steps_per_epoch is not None and step >= cfg.max_steps_per_epoch:
                 break
             batch = batch.to(device)
-            for group in opt.param_groups:
-                group["lr"] = scheduled_lr(cfg.lr, cfg.schedule, epoch, step, cfg.epochs, cfg.max_steps_per_epoch)
+            if cfg.schedule != "constant":  # (a constant lr leaves a caller's optimizer as it was given)
+                for group in opt.param_groups:
+                    group["lr"] = scheduled_lr(cfg.lr, cfg.schedule, epoch, step, cfg.epochs, cfg.max_steps_per_epoch)
             loss, theta_hat = corrector_loss(net, batch, cfg.weights, cfg.sigma)
             objective = loss.mean()
             if cfg.consistency and batch.paired:  # a regulariser: the curves and validation keep the image loss
