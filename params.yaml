@@ -6,7 +6,17 @@ ingest:
   chunk_frames: 16      # images per Parquet row group (memory holds about this many frames)
   max_undecodable_fraction: 0.01   # images that do not decode are dropped and counted; more than this share fails the bag
   max_stamp_offset_s: 600          # a header stamp farther than this outside the bag's receive-time span is damage
+  suj_max_motion_mm: 1.0           # setup joints that move more than this (or suj_max_motion_deg) in a recording get a QC note
+  suj_max_motion_deg: 0.5
+lag:                    # the video's lag behind the joints, estimated per trajectory (dvrkds.stages.lag, docs/data.md)
+  search_ms: [-3000, 3000]   # candidate lags (video stamp minus the joints' stamp of the same instant)
+  coarse_step_ms: 10    # the scan's step; refined on a 1 ms grid around its best, then to sub-ms
+  exclusion_ms: 200     # the confidence compares the best fit with the best one farther than this
+  max_frames: 600       # images per camera used at most, spread evenly over the recording
+  grid_hz: 50           # the reference's grid on the joints' clock (tracker poses or projected joints)
+  min_confidence: 0.3   # below it, sync.lag auto keeps 0 ms (and warns)
 sync:
+  lag: auto             # the video lag applied (joints and tracker taken at stamp - lag): auto (the lag stage's estimate) | ms
   rate_hz: 30                   # pairs kept: the nearest to each point of a grid at this rate (within half a period)
   stereo_tolerance_ms: 5.0      # a left and a right image further apart than this are not a pair
   max_interpolation_gap_s: 0.05 # joints are not interpolated across a longer gap between samples (NaN, joints_valid false)
@@ -24,6 +34,14 @@ segment:
   min_area_px: 300      # hsv: smaller connected components are dropped
   edge_chroma: 0.55     # hsv: edges grown to where chroma < this x the local background's (0: off)
   edge_px: 5            # hsv: ... within a band of this kernel size (px)
+  grey_bg_border: 0.5   # hsv: a white/grey background when the low-saturation mask holds more than this share of the image border (0: off)
+  grey_bg_contrast: 0.12 # hsv: ... then tool = grey pixels whose brightness differs from the background's around them by more than this (relative)
+  specular_v: 230       # hsv, no prior: components with half their pixels at V >= this are specular highlights (0: off)
+  min_width_px: 10      # hsv, no prior: components nowhere this wide are thread (0: off; scale with the image width, 10 at 640 px)
+  comp_chroma_max: 25   # hsv, no prior: components of mean chroma (max - min of B, G, R) above this are pale tissue (0: off)
+  prior_dilate_px: 12   # prior: the tool lies within this distance (px) of the prior's silhouette: the hand-eye error in pixels
+  prior_min_overlap: 0.2 # prior: components with less than this share of their area inside the prior are another object
+  prior_bg_ratio: 0     # prior: drop patches whose (S, V) is this times more frequent outside the dilated prior than inside (0: off; 4 gave no gain once grey_bg_* exists)
 features:
   canny_low: 50         # Canny hysteresis thresholds on the mask's edges
   canny_high: 150

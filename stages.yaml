@@ -13,16 +13,28 @@ stages:
         manifest: data/raw/manifest.yaml
         deps: ["data/raw/{bag}"]           # the record's bag (confined to data/raw by the stage)
         outs: ["data/interim/ingest/{item}"]
+  lag:
+    desc: the video's lag behind the joints per trajectory, from the tool's image motion against its motion by the joints
+    cmd: python pipeline/lag.py
+    deps: [data/raw/manifest.yaml, data/interim/ingest, calib, pipeline/lag.py]
+    params: [lag, segment, sync.max_interpolation_gap_s]
+    outs: [data/interim/lag]
+    meta:
+      items:
+        manifest: data/raw/manifest.yaml
+        deps: ["data/interim/ingest/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml",
+               "calib/{calibration}/registration.yaml"]
+        outs: ["data/interim/lag/{item}"]
   sync:
-    desc: stereo pairs resampled to sync.rate_hz (keyed by their index in the recording), joints interpolated to their stamps
+    desc: stereo pairs resampled to sync.rate_hz (keyed by their index in the recording), joints interpolated at their instants (stamp minus sync.lag)
     cmd: python pipeline/sync.py
-    deps: [data/raw/manifest.yaml, data/interim/ingest, pipeline/sync.py]
+    deps: [data/raw/manifest.yaml, data/interim/ingest, data/interim/lag, pipeline/sync.py]
     params: [sync]
     outs: [data/interim/sync]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/interim/ingest/{item}"]
+        deps: ["data/interim/ingest/{item}", "data/interim/lag/{item}"]
         outs: ["data/interim/sync/{item}"]
   rectify:
     desc: undistorted and rectified stereo images from calib/<set>/left.yaml and right.yaml

@@ -2,6 +2,7 @@
 against its hidden truth.parquet files, and print each figure next to its target.
 
     .venv/bin/python bench/measure_stages_a.py [--trajectories 1] [--duration 3] [--novel 1] [-j 2] [--keep DIR]
+        [--scenarios NAME ...]   (e.g. --scenarios hard: the hard campaign, docs/simulator.md)
 
 What is measured (truth.parquet is read here only, never by the pipeline):
 - sync: max |joint - truth measured joint| at the pair stamps (rotary rad, insertion m); pairs
@@ -164,6 +165,8 @@ def main() -> None:
     ap.add_argument("--speed-duration", type=float, default=60.0,
                     help="also time the stages on one trajectory this long (s); 0: skip")
     ap.add_argument("--keep", type=Path, default=None, help="workspace folder to keep (default: a temporary one)")
+    ap.add_argument("--scenarios", action="append", default=None,
+                    help="scenarios to simulate (repeat; 'hard' for the hard ones; default: dvrkds simulate's)")
     args = ap.parse_args()
     ws = args.keep or Path(tempfile.mkdtemp(prefix="dvrkds-measure-a-"))
     ws.mkdir(parents=True, exist_ok=True)
@@ -171,7 +174,8 @@ def main() -> None:
     dv = str(Path(sys.executable).parent / "dvrkds")
     print(f"workspace {ws}")
     sim_s = sh([dv, "simulate", "data/raw", "-n", str(args.trajectories), "--duration", str(args.duration), "--novel",
-                str(args.novel), "-j", str(args.jobs), "--seed", str(args.seed), "--calib-out", "calib"], ws, env)
+                str(args.novel), "-j", str(args.jobs), "--seed", str(args.seed), "--calib-out", "calib"]
+               + [x for s in (args.scenarios or []) for x in ("--scenarios", s)], ws, env)
     spec = yaml.safe_load((MAIN / "stages.yaml").read_text())
     spec["stages"] = {k: v for k, v in spec["stages"].items() if k in STAGES}
     (ws / "stages.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
@@ -195,6 +199,7 @@ def main() -> None:
     rows_truth, shift_pipe, shift_true = [], [], []
     iou = {}
     ang, rho, det_n, det_ok = [], [], 0, 0
+    per_sc: dict[str, dict[str, list]] = {}  # scenario -> shaft-line detections (0/1) and angle errors (deg)
     kp_err = []
     for r in records:
         name = r["trajectory"]
@@ -244,12 +249,15 @@ def main() -> None:
                 kp = np.asarray(row[f"keypoints_{s}_true"]).reshape(6, 2)
                 if shaft_visible_px(kp) > 50:
                     det_n += 1
+                    sc = per_sc.setdefault(r["scenario"], {"det": [], "ang": []})
+                    sc["det"].append(int(bool(row[f"lines_valid_{s}"])))
                     if row[f"lines_valid_{s}"]:
                         det_ok += 1
                         tl = np.asarray(row[f"lines_{s}_true"]).reshape(2, 2)
                         tl = np.stack([line_in_calibration(e, true_cam, calib, s) for e in tl]).reshape(-1)
                         a0, a1, r0, r1 = line_errors(np.asarray(row[f"lines_{s}"]), tl)
                         ang += [math.degrees(a0), math.degrees(a1)]
+                        sc["ang"] += [math.degrees(a0), math.degrees(a1)]
                         rho += [r0, r1]
                 est = np.asarray(row[f"keypoints_{s}"]).reshape(6, 2)
                 conf = np.asarray(row[f"keypoint_conf_{s}"])
@@ -301,6 +309,10 @@ def main() -> None:
     line("features: median shaft-line rho error (px)", f"{np.median(rr):.3f} (p90 {np.percentile(rr, 90):.2f})", "<= 2", np.median(rr) <= 2)
     rate = det_ok / max(det_n, 1)
     line("features: detection rate, shaft visible > 50 px", f"{100 * rate:.1f} % of {det_n}", ">= 95 %", rate >= 0.95)
+    for name, sc in per_sc.items():
+        d, a_ = np.array(sc["det"]), np.array(sc["ang"])
+        med = f", median angle error {np.median(a_):.2f} deg" if len(a_) else ""
+        print(f"  {'features: ' + name + ': detection rate':<58} {100 * d.mean():.1f} % of {len(d)}{med}")
     ke = np.array(kp_err)
     print(f"  {'features: rectified DLC keypoints vs truth, median (px)':<58} {np.median(ke):.2f} (p90 {np.percentile(ke, 90):.2f})"
           "   informational (DLC noise 1-3 px)")

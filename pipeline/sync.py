@@ -1,4 +1,4 @@
-"""Stage sync: stereo pairs at sync.rate_hz, joints at their stamps -> data/interim/sync/<trajectory>/
+"""Stage sync: stereo pairs at sync.rate_hz, joints at their instants (stamp minus the video lag) -> data/interim/sync/<trajectory>/
 (see dvrkds.stages.sync)."""
 
 from dvrkds.engine.context import StageContext
@@ -10,7 +10,7 @@ SETTINGS = load_settings(ctx, Settings)
 
 
 def one(item):
-    sync_trajectory(item.input("data/interim/ingest/{item}"), item.out(0), SETTINGS)
+    sync_trajectory(item.input("data/interim/ingest/{item}"), item.input("data/interim/lag/{item}"), item.out(0), SETTINGS)
 
 
 ctx.map_items(one)

@@ -232,7 +232,8 @@ def test_cli_rejects_an_unknown_scenario(tmp_path):
     r = subprocess.run([sys.executable, "-c", "from dvrkds.cli import main; main()", "simulate", str(tmp_path / "raw"),
                         "--scenarios", "moon", "--calib-out", str(tmp_path / "calib")], capture_output=True, text=True)
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines()[-1] == "error: unknown scenario 'moon'; choose from plain, tissue, pegboard, grasping, ring_transfer"
+    assert r.stderr.strip().splitlines()[-1] == ("error: unknown scenario 'moon'; choose from plain, tissue, pegboard, grasping, "
+                                                 "ring_transfer, or hard (hard_tissue, white_drape, two_tools, close_up)")
     assert not (tmp_path / "raw").exists()
 
 

@@ -12,11 +12,12 @@ import pytest
 
 from test_labels_common import copy_workspace, engine_workspace, run_dvrkds
 
+from dvrkds.errors import InputError
 from dvrkds.stages.sync import Settings, pair_stereo, pairs_at_rate, sync_trajectory
 from dvrkds.timeseries import resample
 
 MS = 1_000_000
-AT_30 = Settings(rate_hz=30.0, stereo_tolerance_ms=5.0, max_interpolation_gap_s=0.05)
+AT_30 = Settings(rate_hz=30.0, stereo_tolerance_ms=5.0, max_interpolation_gap_s=0.05, lag_ms=0.0)
 
 
 def test_pair_stereo_one_to_one_with_drops():
@@ -73,8 +74,7 @@ def _fsl(a):
     return pa.array([list(x) for x in a], pa.list_(pa.float64()))
 
 
-def test_sync_trajectory(tmp_path):
-    src = tmp_path / "ingest"
+def _ingest_fixture(src):
     src.mkdir()
     js_t = 1_000 * MS + np.arange(60) * 10 * MS
     rows = {"role": [], "stamp_ns": [], "position": []}
@@ -92,7 +92,12 @@ def test_sync_trajectory(tmp_path):
         pq.write_table(pa.table({"frame_index": pa.array(np.arange(len(st)), pa.int32()), "stamp_ns": pa.array(st, pa.int64()),
                                  "receive_ns": pa.array(st, pa.int64()), "format": ["jpeg"] * len(st),
                                  "data": pa.array([b""] * len(st), pa.binary())}), src / f"images_{side}.parquet")
-    qc = sync_trajectory(src, tmp_path / "out", AT_30)
+
+
+def test_sync_trajectory(tmp_path):
+    src = tmp_path / "ingest"
+    _ingest_fixture(src)
+    qc = sync_trajectory(src, None, tmp_path / "out", AT_30)
     f = pq.read_table(tmp_path / "out" / "frames.parquet").to_pandas()
     assert qc["pairs"] == len(f) == 16 and qc["unmatched_left"] == 1 and qc["unmatched_right"] == 1
     assert list(f.pair_index) == list(range(16))
@@ -104,7 +109,7 @@ def test_sync_trajectory(tmp_path):
 
     # at 15 Hz: the even camera frames, keyed by their pair's index among all 16 pairs (not the new
     # row); camera frame 4 has no left image, and frames 3 and 5 are halfway between grid points
-    qc15 = sync_trajectory(src, tmp_path / "out15", Settings(15.0, 5.0, 0.05))
+    qc15 = sync_trajectory(src, None, tmp_path / "out15", Settings(15.0, 5.0, 0.05, 0.0))
     f15 = pq.read_table(tmp_path / "out15" / "frames.parquet").to_pandas()
     paired = [c for c in range(18) if c not in (4, 9)]  # the camera frames with both images
     assert qc15["rate_hz"] == 15.0 and qc15["stereo_pairs"] == 16 and qc15["pairs"] == len(f15) == 8
@@ -135,3 +140,26 @@ def test_engine_rate_15_halves_the_pairs_of_a_30_hz_campaign(tmp_path):
         assert np.allclose(np.stack(rows.psm_q), np.stack(f15.psm_q), equal_nan=True)
         qc = json.loads((ws / "data/interim/sync" / n / "qc.json").read_text())
         assert qc["rate_hz"] == 15 and qc["pairs"] == len(f15) and qc["stereo_pairs"] == len(f30)
+
+
+def test_the_video_lag_moves_the_joints_instant_fixed_or_from_the_lag_stage(tmp_path):
+    """A video lagging the joints by L: each pair's joints are those at its stamp - L (fixed sync.lag, or
+    auto: the lag stage's video_lag_ms, 0 when that was of low confidence)."""
+    src = tmp_path / "ingest"
+    _ingest_fixture(src)
+    lag_dir = tmp_path / "lag"
+    lag_dir.mkdir()
+    for lag_ms, record, expect in ((40.0, None, 40.0), (None, {"video_lag_ms": -25.0, "estimate_ms": -25.0}, -25.0),
+                                   (None, {"video_lag_ms": 0.0, "estimate_ms": 300.0, "low_confidence": True}, 0.0)):
+        if record is not None:
+            (lag_dir / "lag.json").write_text(json.dumps(record))
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        qc = sync_trajectory(src, lag_dir if record is not None else None, out, Settings(30.0, 5.0, 0.05, lag_ms))
+        f = pq.read_table(out / "frames.parquet").to_pandas()
+        assert qc["video_lag_ms"] == expect and qc["lag_source"] == ("fixed" if lag_ms is not None else "auto")
+        assert (f.joints_stamp_ns == f.stamp_ns - int(expect * 1e6)).all()
+        v = f[f.joints_valid]
+        assert len(v) >= 14
+        assert np.allclose(np.stack(v.psm_q)[:, 0], np.sin((v.stamp_ns - expect * 1e6) / 1e9), atol=2e-5)
+    with pytest.raises(InputError, match="sync.lag is auto"):
+        sync_trajectory(src, None, tmp_path / "x", Settings(30.0, 5.0, 0.05, None))

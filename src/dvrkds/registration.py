@@ -2,7 +2,9 @@
 
 registration.yaml: the base-to-base transform T_ecm_psm (PSM RCM frame in the ECM RCM frame)
 and the camera offset T_ecmtip_cam (rectified left camera, OpenCV convention, in the ECM tip's
-dVRK camera frame), plus the instrument name.
+dVRK camera frame), plus the instrument name. `registration: suj` in place of T_ecm_psm says the
+base-to-base transform comes from each recording's setup joints (the bag's SUJ topics; see
+dvrkds.stages.suj_table.resolve_registration); T_ecmtip_cam is still required.
 
 tracker.yaml: the optical tracker's calibration: T_marker_cam (the camera in the frame of the
 marker fixed on the endoscope: the marker-to-camera hand-eye) and, per jaw marker, T_marker_jaw
@@ -24,6 +26,10 @@ import yaml
 from dvrkds.errors import CalibrationError, InputError
 from dvrkds.files import atomic_write_text, load_yaml
 from dvrkds.kinematics.tables import TOOLS
+
+
+#: registration.yaml `registration:` values: T_ecm_psm written in the file, or from the bag's setup joints
+REGISTRATION_SOURCES = ("fixed", "suj")
 
 
 def _matrix_dict(T: np.ndarray) -> dict:
@@ -84,12 +90,52 @@ class Registration:
 
     @classmethod
     def read(cls, path: str | os.PathLike) -> "Registration":
+        """A fixed registration.yaml; one with `registration: suj` is refused (it needs the recording:
+        dvrkds.stages.suj_table.resolve_registration)."""
         path = Path(path)
         data = _read_yaml(path)
-        tool = data.get("tool", "LARGE_NEEDLE_DRIVER_400006")
-        if tool not in TOOLS:
-            raise CalibrationError(f"{path}: unknown tool '{tool}'; known: {', '.join(TOOLS)}")
-        return cls(_rigid(data, "T_ecm_psm", path), _rigid(data, "T_ecmtip_cam", path), tool)
+        if registration_source(data, path) == "suj":
+            raise CalibrationError(f"{path}: says registration: suj, so T_ecm_psm comes from each recording's setup "
+                                   f"joints; read it per recording (dvrkds.stages.suj_table.resolve_registration)")
+        return cls(_rigid(data, "T_ecm_psm", path), _rigid(data, "T_ecmtip_cam", path), _tool(data, path))
+
+    @classmethod
+    def read_suj(cls, path: str | os.PathLike, T_ecm_psm: np.ndarray) -> "Registration":
+        """A registration.yaml with `registration: suj`, completed by `T_ecm_psm` (4, 4) from the setup joints."""
+        path = Path(path)
+        data = _read_yaml(path)
+        if registration_source(data, path) != "suj":
+            raise CalibrationError(f"{path}: has no 'registration: suj'; read it with Registration.read")
+        if "T_ecm_psm" in data:
+            raise CalibrationError(f"{path}: gives both 'registration: suj' and T_ecm_psm; keep one of them")
+        return cls(np.asarray(T_ecm_psm, np.float64), _rigid(data, "T_ecmtip_cam", path), _tool(data, path))
+
+    def write_suj(self, path: str | os.PathLike) -> None:
+        """registration.yaml with `registration: suj` in place of T_ecm_psm (this T_ecm_psm is not written)."""
+        header = "# dvrkds registration (metres; 4x4 row-major); T_ecm_psm from each recording's setup joints\n"
+        body = {"tool": self.tool, "registration": "suj", "T_ecmtip_cam": _matrix_dict(self.T_ecmtip_cam)}
+        atomic_write_text(path, header + yaml.safe_dump(body, sort_keys=False, default_flow_style=None))
+
+
+def registration_source(data: dict, path: Path) -> str:
+    """registration.yaml's `registration:` (one of REGISTRATION_SOURCES); 'fixed' when absent."""
+    source = data.get("registration", "fixed")
+    if source not in REGISTRATION_SOURCES:
+        raise CalibrationError(f"{path}: field 'registration' is {source!r}; use suj (from the bag's setup joints) "
+                               f"or leave it out and give T_ecm_psm")
+    return source
+
+
+def read_registration_source(path: str | os.PathLike) -> str:
+    """'fixed' or 'suj': where the base-to-base transform of a registration.yaml comes from."""
+    return registration_source(_read_yaml(Path(path)), Path(path))
+
+
+def _tool(data: dict, path: Path) -> str:
+    tool = data.get("tool", "LARGE_NEEDLE_DRIVER_400006")
+    if tool not in TOOLS:
+        raise CalibrationError(f"{path}: unknown tool '{tool}'; known: {', '.join(TOOLS)}")
+    return tool
 
 
 @dataclass(frozen=True)

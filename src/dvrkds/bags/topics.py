@@ -8,6 +8,9 @@ pipeline under `/jhu_daVinci/`, and the tracker poses `/micron/<tool>/measured_c
 records. Preset `dvrk1`: the dVRK 1.x names (`/dvrk/<arm>/state_joint_current`, sensor_msgs/JointState;
 `/dvrk/<arm>/position_cartesian_current`, geometry_msgs/PoseStamped). When the configured image topic
 is absent, the topics of common dVRK video pipelines are tried (`IMAGE_PIPELINES`, `image_choice`).
+The setup-joint topics (`SUJ_ROLES`) are the dVRK console's `/SUJ/<arm>/measured_js`, `measured_cp`
+and `local/measured_cp` (dVRK 1.x: `/dvrk/SUJ/<arm>/state_joint_current`, `position_cartesian_current`,
+`position_cartesian_local_current`); see docs/data.md, Calibration sets.
 """
 
 from __future__ import annotations
@@ -35,7 +38,18 @@ PRESETS: dict[str, dict[str, str]] = {
         "ecm_setpoint": "/dvrk/ECM/state_joint_desired",
         "psm_cp": "/dvrk/PSM1/position_cartesian_current",
         "ecm_cp": "/dvrk/ECM/position_cartesian_current",
+        "suj_psm_local_cp": "/dvrk/SUJ/PSM1/position_cartesian_local_current",
+        "suj_psm_cp": "/dvrk/SUJ/PSM1/position_cartesian_current",
+        "suj_ecm_local_cp": "/dvrk/SUJ/ECM/position_cartesian_local_current",
+        "suj_ecm_cp": "/dvrk/SUJ/ECM/position_cartesian_current",
+        "suj_psm_js": "/dvrk/SUJ/PSM1/state_joint_current",
+        "suj_ecm_js": "/dvrk/SUJ/ECM/state_joint_current",
     },
+}
+#: the TopicMap fields of the setup-joint (SUJ) topics, all optional: role -> (arm, source) of suj.parquet
+SUJ_ROLES: dict[str, tuple[str, str]] = {
+    "suj_psm_local_cp": ("psm", "local_cp"), "suj_psm_cp": ("psm", "cp"), "suj_ecm_local_cp": ("ecm", "local_cp"),
+    "suj_ecm_cp": ("ecm", "cp"), "suj_psm_js": ("psm", "js"), "suj_ecm_js": ("ecm", "js"),
 }
 #: (name, raw image topic of `{side}`) of common dVRK video pipelines, tried in this order (each with its
 #: `/compressed` twin) when the configured image topic is absent from a bag
@@ -72,6 +86,13 @@ class TopicMap:
     ecm: str = "/ECM/measured_js"
     psm_cp: str = "/PSM1/measured_cp"
     ecm_cp: str = "/ECM/measured_cp"
+    # setup joints (dVRK 2.x SUJ component; optional): local/measured_cp is the arm's base in the cart frame
+    suj_psm_local_cp: str = "/SUJ/PSM1/local/measured_cp"
+    suj_psm_cp: str = "/SUJ/PSM1/measured_cp"
+    suj_ecm_local_cp: str = "/SUJ/ECM/local/measured_cp"
+    suj_ecm_cp: str = "/SUJ/ECM/measured_cp"
+    suj_psm_js: str = "/SUJ/PSM1/measured_js"
+    suj_ecm_js: str = "/SUJ/ECM/measured_js"
     left_image: str = "/jhu_daVinci/left/image_raw"
     right_image: str = "/jhu_daVinci/right/image_raw"
     left_camera_info: str = "/jhu_daVinci/left/camera_info"

@@ -144,13 +144,13 @@ def read_manifest(path: Path | str, source: Optional[str] = None) -> list[dict]:
 
 
 def arm_topics(topics: Any, arm: str) -> Any:
-    """A dvrkds.bags.TopicMap with its PSM names (psm, psm_setpoint, jaw, psm_cp) naming `arm` where they
+    """A dvrkds.bags.TopicMap with its PSM names (psm, psm_setpoint, jaw, psm_cp, the PSM's SUJ topics) naming `arm` where they
     name a PSM: /PSM1/measured_js -> /PSM2/measured_js (CRTK), /dvrk/PSM1/state_joint_current ->
     /dvrk/PSM2/state_joint_current (dVRK 1.x), and so for any naming that holds /PSM<n>/."""
     if arm not in ARMS:
         raise InputError(f"arm {arm!r} is not one of {', '.join(ARMS)}")
     return replace(topics, **{role: re.sub(r"/PSM[1-3]/", f"/{arm}/", getattr(topics, role))
-                              for role in ("psm", "psm_setpoint", "jaw", "psm_cp")})
+                              for role in ("psm", "psm_setpoint", "jaw", "psm_cp", "suj_psm_local_cp", "suj_psm_cp", "suj_psm_js")})
 
 
 def write_manifest(path: Path | str, records: Iterable[dict], header: str = HEADER) -> None:

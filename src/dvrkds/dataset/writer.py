@@ -66,6 +66,15 @@ def _align(t: pa.Table, pairs: np.ndarray, path: Path) -> pa.Table:
     return t.take(pa.array([pos[int(p)] for p in pairs], pa.int64()))
 
 
+def _lag_info(sync_dir: Path) -> dict:
+    """meta/info.json's lag fields of one trajectory, from sync's qc.json: video_lag_ms (applied), lag_source
+    (auto | fixed) and the lag stage's estimate, confidence and low-confidence flag (None without them)."""
+    path = Path(sync_dir) / "qc.json"
+    qc = json.loads(path.read_text()) if path.is_file() else {}
+    return {"video_lag_ms": qc.get("video_lag_ms"), "lag_source": qc.get("lag_source"), "lag_estimate_ms": qc.get("estimate_ms"),
+            "lag_confidence": qc.get("confidence"), "lag_low_confidence": qc.get("low_confidence")}
+
+
 def trajectory_table(src: TrajectorySource, include_images: bool) -> pa.Table:
     """One trajectory's rows in the shard schema, in pair order."""
     frames_p, masks_p, feats_p, labels_p = src.files(False)
@@ -202,7 +211,7 @@ def write_shards(sources: list[TrajectorySource], out: Path, target_mb: float, i
                     frames += t.num_rows
                     traj_info[src.name] = {"split": split, "scenario": src.scenario, "configuration": src.configuration,
                                            "calib_set": src.calib_set, "frames": t.num_rows, "file": fname, "row_group": rg,
-                                           "gt_valid": int(pc.sum(t.column("gt_valid")).as_py() or 0)}
+                                           "gt_valid": int(pc.sum(t.column("gt_valid")).as_py() or 0), **_lag_info(src.sync)}
                     sc = scen_info.setdefault(split, {}).setdefault(src.scenario, {"trajectories": 0, "frames": 0})
                     sc["trajectories"] += 1
                     sc["frames"] += t.num_rows

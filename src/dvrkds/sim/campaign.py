@@ -14,6 +14,8 @@ from dvrkds.errors import InputError
 from dvrkds.dataset.manifest import write_manifest
 from dvrkds.sim.recorder import RecordingSpec, RecordingSummary, record_trajectory
 from dvrkds.sim.rig import make_rig
+from dvrkds.camera import DVRK_SD_SIZE
+from dvrkds.sim.hard import ALL_SCENARIOS, HARD_SCENARIOS, expand_scenarios
 from dvrkds.sim.scenarios import SCENARIOS
 
 
@@ -29,41 +31,62 @@ class CampaignConfig:
     jobs: int = 1
     tracker: bool = True  # False: no tracker topics in the bags and no tracker.yaml in the calibration sets
     scheduler: str | None = None  # local:N or a Dask scheduler's address: one task per trajectory there
+    video_lag_ms: tuple[float, float] = (0.0, 0.0)  # each trajectory's video lag drawn uniformly from [low, high] ms
+    suj: bool = False  # True: SUJ topics in the bags and `registration: suj` in the calibration sets
+    size: tuple[int, int] = DVRK_SD_SIZE  # the endoscope's images (W, H), intrinsics scaled (sim.rig.scale_intrinsics)
 
 
 def plan(cfg: CampaignConfig) -> list[RecordingSpec]:
     """The campaign's trajectories, in order, each with its own seed."""
-    for s in cfg.scenarios:
-        if s not in SCENARIOS:
-            raise InputError(f"unknown scenario '{s}'; choose from {', '.join(SCENARIOS)}")
+    scenarios = expand_scenarios(cfg.scenarios)  # 'hard': every hard scenario (sim.hard)
+    for s in scenarios:
+        if s not in ALL_SCENARIOS:
+            raise InputError(f"unknown scenario '{s}'; choose from {', '.join(SCENARIOS)}, "
+                             f"or hard ({', '.join(HARD_SCENARIOS)})")
+    check_size(cfg.size)
     if cfg.storage not in ("sqlite3", "mcap"):
         raise InputError(f"--storage must be sqlite3 or mcap, not '{cfg.storage}'")
     if cfg.duration < 1.0:
         raise InputError("--duration must be at least 1 second")
-    seeds = np.random.SeedSequence(cfg.seed).spawn(len(cfg.scenarios) * cfg.trajectories + cfg.novel)
+    low, high = cfg.video_lag_ms
+    if not (np.isfinite(low) and np.isfinite(high) and low <= high):
+        raise InputError(f"--video-lag-ms: need a number or LOW:HIGH with LOW <= HIGH, got {low:g}:{high:g}")
+    seeds = np.random.SeedSequence(cfg.seed).spawn(len(scenarios) * cfg.trajectories + cfg.novel)
     specs = []
     k = 0
-    for scenario in cfg.scenarios:
+    for scenario in scenarios:
         for i in range(cfg.trajectories):
             specs.append(RecordingSpec(f"{scenario}_{i:03d}", scenario, "seen", "seen", cfg.duration,
                                        int(seeds[k].generate_state(1)[0]), cfg.storage, cfg.compressed,
                                        tracker=cfg.tracker))
             k += 1
     for i in range(cfg.novel):
-        scenario = cfg.scenarios[i % len(cfg.scenarios)]
+        scenario = scenarios[i % len(scenarios)]
         specs.append(RecordingSpec(f"novel_{i:03d}", scenario, "novel", "novel", cfg.duration,
                                    int(seeds[k].generate_state(1)[0]), cfg.storage, cfg.compressed, tracker=cfg.tracker))
         k += 1
+    # the lags from their own stream, so a campaign without lag draws exactly what it always did
+    lags = np.random.default_rng([cfg.seed, 0x1A6]).uniform(low, high, len(specs)) if high > low else np.full(len(specs), low)
+    for spec, lag in zip(specs, lags):
+        spec.video_lag_ms = float(lag)
+        spec.suj = cfg.suj
     return specs
 
 
-def _rigs(seed: int):
-    return {"seen": make_rig("seen", seed), "novel": make_rig("novel", seed + 1)}
+def check_size(size: tuple[int, int]) -> None:
+    """An image size (W, H) the simulator can record: whole numbers from 64 to 8192 px."""
+    W, H = size
+    if not all(isinstance(x, (int, np.integer)) and 64 <= x <= 8192 for x in (W, H)):
+        raise InputError(f"--size: need WxH with W and H whole numbers from 64 to 8192 px (e.g. 1920x1080), got {W}x{H}")
+
+
+def _rigs(seed: int, size: tuple[int, int] = DVRK_SD_SIZE):
+    return {"seen": make_rig("seen", seed, size), "novel": make_rig("novel", seed + 1, size)}
 
 
 def _record_one(args) -> RecordingSummary:
-    spec, seed, out, jobs = args
-    return record_trajectory(spec, _rigs(seed)[spec.configuration], out, jobs=jobs)
+    spec, seed, out, jobs, size = args
+    return record_trajectory(spec, _rigs(seed, size)[spec.configuration], out, jobs=jobs)
 
 
 def _on_cluster(scheduler: str, args: list[tuple]) -> Iterator[RecordingSummary]:
@@ -105,14 +128,16 @@ def simulate_campaign(out: Path, calib_out: Path, cfg: CampaignConfig, on_progre
     cluster `cfg.scheduler` (`out` on a file system every worker sees)."""
     specs = plan(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    rigs = _rigs(cfg.seed)
+    rigs = _rigs(cfg.seed, cfg.size)
     for name in sorted({s.calib_set for s in specs}):
         rigs[name].write_calibration(calib_out / name)
+        if cfg.suj:  # the base-to-base transform from each bag's setup joints
+            rigs[name].registration().write_suj(calib_out / name / "registration.yaml")
         if not cfg.tracker:  # (also a tracker.yaml left there by an earlier campaign)
             (calib_out / name / "tracker.yaml").unlink(missing_ok=True)
     summaries: dict[str, RecordingSummary] = {}
     if cfg.scheduler:
-        for summary in _on_cluster(cfg.scheduler, [(s, cfg.seed, out, 1) for s in specs]):
+        for summary in _on_cluster(cfg.scheduler, [(s, cfg.seed, out, 1, cfg.size) for s in specs]):
             summaries[summary.trajectory] = summary
             if on_progress:
                 on_progress(len(summaries), len(specs), summary)
@@ -121,7 +146,7 @@ def simulate_campaign(out: Path, calib_out: Path, cfg: CampaignConfig, on_progre
 
         # spawn: forking a process whose torch / OpenCV thread pools have started can deadlock
         with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=mp.get_context("spawn")) as pool:
-            for summary in pool.map(_record_one, [(s, cfg.seed, out, 1) for s in specs]):
+            for summary in pool.map(_record_one, [(s, cfg.seed, out, 1, cfg.size) for s in specs]):
                 summaries[summary.trajectory] = summary
                 if on_progress:
                     on_progress(len(summaries), len(specs), summary)

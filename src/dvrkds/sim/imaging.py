@@ -15,6 +15,7 @@ import numpy as np
 
 from dvrkds.camera import StereoCalibration
 from dvrkds.render.hard import capsule_ray_depth, rasterize_capsules, shade
+from dvrkds.sim.hard import HardLook, blur_tool, draw_metal_highlights, draw_wet_highlights, vignette_factor
 from dvrkds.sim.scenarios import ScenarioLayout, board_homography
 from dvrkds.tool import LND_CAPSULES, place_capsule_meshes
 
@@ -29,6 +30,16 @@ class CameraFrame:
 
     raw: np.ndarray
     mask: np.ndarray
+    second_tool_px: int = 0  # pixels of the second instrument in view (hard scenarios)
+
+
+@dataclass
+class FrameExtras:
+    """Per-frame inputs of the hard options: the second instrument's capsules (P, 2, 3) in the left
+    camera frame, and our tool's image motion (2,) px during the exposure."""
+
+    second_capsules: np.ndarray | None = None
+    motion_px: np.ndarray | None = None
 
 
 class StereoImager:
@@ -40,6 +51,7 @@ class StereoImager:
         rng: noise source.
         noise_std: sensor noise (grey levels).
         blur_sigma: optical blur (px).
+        look: the hard options (sim.hard; None: none).
 
     reuse_background (class attribute): keep the board and occluders of the last frame of each side
     while their poses are unchanged (the same images; off only to measure it, bench/simulate.py).
@@ -48,8 +60,9 @@ class StereoImager:
     reuse_background = True
 
     def __init__(self, layout: ScenarioLayout, calibration: StereoCalibration, rng: np.random.Generator,
-                 noise_std: float = 3.0, blur_sigma: float = 0.7) -> None:
+                 noise_std: float = 3.0, blur_sigma: float = 0.7, look: HardLook | None = None) -> None:
         self.layout = layout
+        self.look = look
         self.calibration = calibration
         self.camera = calibration.to_stereo_camera()
         self.rng = rng
@@ -59,6 +72,8 @@ class StereoImager:
         r2 = ((xx - W / 2) ** 2 + (yy - H / 2) ** 2) / (0.5 * (W * W + H * H) / 4)
         # endoscope light falloff as a uint8 gain (value / 200), applied with one saturating multiply
         gain = np.clip(1.1 - 0.35 * r2, 0.3, 1.1)
+        if look is not None and look.appearance.vignetting:
+            gain = gain * vignette_factor(H, W)
         self._vignette = np.repeat(np.round(gain * 200).astype(np.uint8)[..., None], 3, axis=-1)
         # sensor noise banks, split into positive and negative parts for saturating uint8 adds
         self._noise = []
@@ -97,7 +112,7 @@ class StereoImager:
         return np.concatenate(ends), np.concatenate(radii), np.concatenate(colors).astype(np.float64)
 
     def render(self, tool_capsules: np.ndarray, T_cam_world: np.ndarray, T_cam_yaw: np.ndarray, side: str,
-               rng: np.random.Generator | None = None) -> CameraFrame:
+               rng: np.random.Generator | None = None, extras: FrameExtras | None = None) -> CameraFrame:
         """Render one camera.
 
         Args:
@@ -107,6 +122,7 @@ class StereoImager:
             T_cam_yaw: (4, 4) the wrist-yaw DH frame in the left camera frame (carried objects).
             side: 'left' or 'right'.
             rng: noise source for this frame (the imager's own when None).
+            extras: this frame's second instrument and tool motion (hard options), or None.
         """
         rng = self.rng if rng is None else rng
         cam = self.camera
@@ -123,6 +139,8 @@ class StereoImager:
             T_side_world[:3, 3] -= eye
             Hm = board_homography(T_side_world, cam.K, self.layout.board_z)
             image = cv2.warpPerspective(self.layout.texture, Hm, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            if self.look is not None and self.look.wet is not None:
+                image = draw_wet_highlights(image, self.look.wet, T_side_world, cam, self.layout.board_z)
             occ_ends, occ_radii, occ_colors = self.occluder_capsules(T_cam_world, T_cam_yaw)
             occ_mask = None
             if len(occ_radii):
@@ -130,6 +148,10 @@ class StereoImager:
                 image, _ = shade(verts, faces, occ_colors[part], cam, side, image, shininess=10.0)
                 occ_mask = rasterize_capsules(occ_ends, occ_radii, cam, side) > 0
             self._behind[side] = (key, (image, occ_mask, occ_ends, occ_radii))
+        second_px = 0
+        if extras is not None and extras.second_capsules is not None:
+            image, occ_mask, occ_ends, occ_radii, second_px = self._second_tool(
+                image, occ_mask, occ_ends, occ_radii, extras.second_capsules, side)
 
         verts, faces, part = place_capsule_meshes(tool_capsules, self._tool_radii, _SEGMENTS, _RINGS)
         tool_img, tri_mask = shade(verts, faces, self._tool_colors[part], cam, side, image, shininess=self._tool_shininess[part])
@@ -147,6 +169,11 @@ class StereoImager:
         # the exact outline decides coverage: restore what the triangles painted outside it
         restore = cv2.bitwise_and(tri_mask, cv2.bitwise_not(visible))
         cv2.copyTo(image, restore, tool_img)
+        if self.look is not None:
+            if self.look.appearance.metal_highlights:
+                tool_img = draw_metal_highlights(tool_img, tool_capsules, self._tool_radii, visible, cam, side)
+            if self.look.appearance.motion_blur and extras is not None and extras.motion_px is not None:
+                tool_img = blur_tool(tool_img, image, visible, extras.motion_px)
         rect = cv2.multiply(tool_img, self._vignette, scale=1.0 / 200.0)
         m1, m2 = self._maps[side]
         raw = cv2.remap(rect, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -155,4 +182,33 @@ class StereoImager:
         pos, neg = self._noise[int(rng.integers(len(self._noise)))]
         oy, ox = (int(x) for x in rng.integers(0, 16, 2))
         raw = cv2.subtract(cv2.add(raw, pos[oy:oy + H, ox:ox + W]), neg[oy:oy + H, ox:ox + W])
-        return CameraFrame(raw, visible)
+        return CameraFrame(raw, visible, second_px)
+
+    def _hidden(self, capsules: np.ndarray, mask: np.ndarray, occ_mask: np.ndarray | None, occ_ends: np.ndarray,
+                occ_radii: np.ndarray, eye: np.ndarray) -> np.ndarray:
+        """`mask` (H, W) of the instrument `capsules` (P, 2, 3) less what the occluders in front hide."""
+        if occ_mask is None:
+            return mask
+        overlap = np.nonzero(occ_mask & (mask > 0))
+        if not len(overlap[0]):
+            return mask
+        rays = self._ray_grid()[overlap]
+        front = capsule_ray_depth(occ_ends - eye, occ_radii, rays) < capsule_ray_depth(capsules - eye, self._tool_radii, rays)
+        visible = mask.copy()
+        visible[overlap[0][front], overlap[1][front]] = 0
+        return visible
+
+    def _second_tool(self, image: np.ndarray, occ_mask: np.ndarray | None, occ_ends: np.ndarray, occ_radii: np.ndarray,
+                     capsules: np.ndarray, side: str) -> tuple:
+        """Paint the second instrument (grey like ours) over the scene behind our tool, behind the
+        occluders in front of it, and make it an occluder of ours: (image, occluder mask, occluder
+        ends, radii, its visible pixels)."""
+        cam = self.camera
+        eye = cam.eye_offsets((side,))[0]
+        verts, faces, part = place_capsule_meshes(capsules, self._tool_radii, _SEGMENTS, _RINGS)
+        img, tri = shade(verts, faces, self._tool_colors[part], cam, side, image, shininess=self._tool_shininess[part])
+        visible = self._hidden(capsules, rasterize_capsules(capsules, self._tool_radii, cam, side), occ_mask, occ_ends, occ_radii, eye)
+        cv2.copyTo(image, cv2.bitwise_and(tri, cv2.bitwise_not(visible)), img)
+        occ = visible > 0 if occ_mask is None else (occ_mask | (visible > 0))
+        return (img, occ, np.concatenate((occ_ends, capsules)), np.concatenate((occ_radii, self._tool_radii)),
+                int(cv2.countNonZero(visible)))

@@ -13,6 +13,7 @@ IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 BOOL = "std_msgs/msg/Bool"
 
 
@@ -59,6 +60,16 @@ def pose_stamped(stamp_ns: int, T: np.ndarray, frame_id: str):
     P = _T["geometry_msgs/msg/Point"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3]))
     Q = _T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
     return _T[POSE_STAMPED](header=header(stamp_ns, frame_id), pose=_T["geometry_msgs/msg/Pose"](position=P, orientation=Q))
+
+
+def transform_stamped(stamp_ns: int, T: np.ndarray, frame_id: str, child_frame_id: str):
+    from dvrkds.geometry import matrix_to_quat
+
+    q = matrix_to_quat(T[None, :3, :3])[0]
+    V = _T["geometry_msgs/msg/Vector3"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3]))
+    Q = _T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    return _T[TRANSFORM_STAMPED](header=header(stamp_ns, frame_id), child_frame_id=child_frame_id,
+                                 transform=_T["geometry_msgs/msg/Transform"](translation=V, rotation=Q))
 
 
 def boolean(value: bool):

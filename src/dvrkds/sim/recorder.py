@@ -27,12 +27,14 @@ import torch
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from dvrkds.bags.mcap_crc import rewrite_with_crcs
+from dvrkds.geometry import so3_exp
 from dvrkds.kinematics.arms import ecm_fk
 from dvrkds.labels.observation import observed_pose
 from dvrkds.sim import messages as M
 from dvrkds.sim.errors import JointErrorModel
-from dvrkds.sim.imaging import StereoImager
-from dvrkds.sim.rig import Rig
+from dvrkds.sim.hard import Appearance, close_up_start, frame_inputs, hard_layout, hard_rng, profile
+from dvrkds.sim.imaging import FrameExtras, StereoImager
+from dvrkds.sim.rig import Rig, registration_error
 from dvrkds.sim.scenarios import make_layout
 from dvrkds.sim.tracker import TrackerNoise, noisy_poses, visibility
 from dvrkds.sim.trajectory import generate_trajectory
@@ -44,6 +46,47 @@ ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
 RIG = "jhu_daVinci"
 DLC_SCORER = "DLC_resnet50_dvrkLNDshuffle1_100000"
 JS_RATE, CAMERA_RATE, TRACKER_RATE = 100.0, 30.0, 50.0
+SUJ_RATE = 10.0
+#: the ECM's base (RCM) frame in the patient cart's frame: any fixed pose (only the PSM's base relative to it
+#: matters); about 1 m up, tilted 45 deg down towards the patient
+T_CART_ECM = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.7071067811865476, -0.7071067811865476, 0.6],
+                       [0.0, 0.7071067811865476, 0.7071067811865476, 1.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def suj_base_to_base(rig: Rig, seed: int) -> np.ndarray:
+    """(4, 4) the base-to-base transform the rig's setup joints report for a recording of `seed`: the
+    truth moved by an error of the fixed registration's size (sim.rig.registration_error), drawn from a
+    stream of its own so that recordings without SUJ topics draw what they always did."""
+    rng = np.random.default_rng([seed, 0x5A1])
+    return registration_error(rig.T_ecm_psm_true, rig.ecm_q0, rig.T_tip_cam_nominal, rng, scale=1.0 if rig.name == "seen" else 1.25)
+
+
+def _suj_messages(spec: RecordingSpec, rig: Rig, start_ns: int, ecm_measured) -> list[tuple[int, str, bytes]]:
+    """(receive ns, topic, payload) of the SUJ topics at SUJ_RATE: the ECM's base in the cart frame
+    (measured_cp = local/measured_cp for the reference arm), the PSM's (local/measured_cp) and the PSM's in
+    the ECM tip frame (measured_cp), with 0.02 mm / 0.005 deg of pot noise. The header stamp is the
+    instant the pots were read (the recording's start: the SUJ do not move), as the dVRK stamps them."""
+    rng = np.random.default_rng([spec.seed, 0x5A2])
+    t = np.arange(0.0, spec.duration, 1.0 / SUJ_RATE) + 0.002
+    T_ecm_psm = suj_base_to_base(rig, spec.seed)
+    tip = ecm_fk(torch.as_tensor(ecm_measured(t), dtype=torch.float64)).numpy()
+
+    def jitter() -> np.ndarray:
+        J = np.eye(4)
+        J[:3, :3] = so3_exp(np.radians(0.005) * rng.standard_normal((1, 3)))[0]
+        J[:3, 3] = 2e-5 * rng.standard_normal(3)
+        return J
+
+    out = []
+    for i, ti in enumerate(t):
+        r = start_ns + int(round(ti * 1e9)) + int(rng.integers(200_000, 900_000))
+        T_ecm, T_psm = T_CART_ECM @ jitter(), T_CART_ECM @ T_ecm_psm @ jitter()
+        for k, (topic, T, parent, child) in enumerate((
+                ("/SUJ/ECM/measured_cp", T_ecm, "Cart", "ECM_base"), ("/SUJ/ECM/local/measured_cp", T_ecm, "Cart", "ECM_base"),
+                ("/SUJ/PSM1/measured_cp", np.linalg.inv(T_ecm @ tip[i]) @ T_psm, "ECM", "PSM1_base"),
+                ("/SUJ/PSM1/local/measured_cp", T_psm, "Cart", "PSM1_base"))):
+            out.append((r + 100 * k, topic, M.serialize(M.transform_stamped(start_ns, T, parent, child), M.TRANSFORM_STAMPED)))
+    return out
 
 
 @dataclass
@@ -58,6 +101,9 @@ class RecordingSpec:
     compressed: bool = True
     jpeg_quality: int = 92
     tracker: bool = True  # False: no /micron/* topics (the random draws are the same, so is the rest of the bag)
+    video_lag_ms: float = 0.0  # the video pipeline's lag: image header stamps = the instant shown + this (joints' clock)
+    appearance: Appearance | None = None  # the hard options (sim.hard); None: the scenario's own (none for the five)
+    suj: bool = False  # True: the setup joints' /SUJ/{ECM,PSM1}/measured_cp and local/measured_cp (own random stream)
 
 
 @dataclass
@@ -113,16 +159,20 @@ TRUTH_MASK_PNG = PNG_MASK
 _FRAME_STATE: dict = {}
 
 
-def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes]]:
-    """Render, encode and return frame i: ([left, right] image payloads, [left, right] truth PNGs)."""
+def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes], int]:
+    """Render, encode and return frame i: ([left, right] image payloads, [left, right] truth PNGs,
+    the second instrument's pixels in view in either image)."""
     st = _FRAME_STATE
     if st.get("imager") is None:
         cv2.setNumThreads(1)
-        st["imager"] = StereoImager(st["layout"], st["calibration"], np.random.default_rng(st["seed"]))
+        st["imager"] = StereoImager(st["layout"], st["calibration"], np.random.default_rng(st["seed"]), look=st.get("hard"))
     rng = np.random.default_rng([st["seed"], i])
-    images, masks = [], []
+    ex = st.get("extras") or {}
+    extras = None if not ex else FrameExtras(*(None if ex.get(k) is None else ex[k][i] for k in ("second", "motion")))
+    images, masks, second_px = [], [], 0
     for side in ("left", "right"):
-        frame = st["imager"].render(st["capsules"][i], st["T_cam_world"][i], st["T_cam_yaw"][i], side, rng)
+        frame = st["imager"].render(st["capsules"][i], st["T_cam_world"][i], st["T_cam_yaw"][i], side, rng, extras)
+        second_px = max(second_px, frame.second_tool_px)
         masks.append(cv2.imencode(".png", frame.mask, TRUTH_MASK_PNG)[1].tobytes())
         if not st["recorded"][side][i]:
             images.append(None)
@@ -130,7 +180,7 @@ def _render_frame(i: int) -> tuple[int, list[bytes | None], list[bytes]]:
             images.append(cv2.imencode(".jpg", frame.raw, [cv2.IMWRITE_JPEG_QUALITY, st["quality"]])[1].tobytes())
         else:
             images.append(frame.raw.tobytes())
-    return i, images, masks
+    return i, images, masks, second_px
 
 
 def _init_frame_worker(state: dict) -> None:
@@ -182,8 +232,12 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) ->
     psm0, jaw0, ecm0 = scene.state()
     wrist_cam = scene.wrist_frames(psm0, jaw0, ecm0)[0, 2].numpy()
     T_world_cam0 = rig.T_world_cam(ecm0.numpy())[0]
-    layout = make_layout(spec.scenario, rng, (T_world_cam0 @ wrist_cam)[:3, 3])
-    traj = generate_trajectory(scene, spec.duration, rng, rig.psm_q0, rig.ecm_q0, rig.jaw0)
+    # the hard options draw from a stream of their own: a scenario without them draws what it always did
+    base, look = profile(spec.scenario, spec.appearance)
+    hrng = hard_rng(spec.seed)
+    layout = make_layout(base, rng, (T_world_cam0 @ wrist_cam)[:3, 3])
+    layout, hard = hard_layout(layout, look, hrng, (T_world_cam0 @ wrist_cam)[:2, 3]) if look.names() else (layout, None)
+    traj = generate_trajectory(scene, spec.duration, rng, rig.psm_q0, close_up_start(scene, rig.ecm_q0, look), rig.jaw0)
     errors = JointErrorModel.sample(rng)
     start_ns = int(1.7e18) + int(rng.integers(0, 10**6)) * 10**9
 
@@ -255,7 +309,8 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) ->
     # ---- camera frames ---------------------------------------------------------------------
     cam_t = 0.005 + np.arange(0.0, spec.duration - 0.005, 1.0 / CAMERA_RATE)
     n = len(cam_t)
-    left_stamp = _stamp(start_ns, cam_t)
+    # a lagging video pipeline stamps each image later than the instant it shows (the joints' and tracker's clock)
+    left_stamp = _stamp(start_ns, cam_t) + int(round(spec.video_lag_ms * 1e6))
     right_stamp = left_stamp + rng.integers(50_000, 400_000, n)
     recv = left_stamp + rng.integers(8_000_000, 20_000_000, n)
     u = rng.uniform(size=n)
@@ -271,9 +326,15 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) ->
     kp_rect = {s: project_points(kp3, cam, s).numpy() for s in ("left", "right")}
     lines = {s: shaft_lines(frames, cam, s).numpy() for s in ("left", "right")}
     capsules = capsule_endpoints(frames).numpy()
+    extras = None if hard is None else frame_inputs(
+        look, hrng, scene, T_world_cam0, scene.wrist_frames(psm0, jaw0, ecm0)[0].numpy(), cam_t, ecm_a,
+        lambda t: scene.wrist_frames(*(torch.as_tensor(x, dtype=torch.float64) for x in actual(t)[:3])))
     T_cam_world = np.linalg.inv(rig.T_world_cam(ecm_a))
     kp_raw = {s: np.stack([rig.camera_true.project_raw(kp3[i].numpy(), s) for i in range(n)]) for s in ("left", "right")}
     psm_mf, jaw_mf, ecm_mf = measured(cam_t)
+
+    if spec.suj:
+        small += _suj_messages(spec, rig, start_ns, lambda t: measured(t)[2])
 
     # camera_info is the lab's (nominal) calibration, as the camera driver publishes it
     for i in range(n):
@@ -288,21 +349,24 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) ->
     image_type = M.COMPRESSED_IMAGE if spec.compressed else M.IMAGE
     image_topic = "image_raw/compressed" if spec.compressed else "image_raw"
     topics = {t for _, t, _ in small}
-    types = {t: (M.BOOL if t.endswith("_valid") else M.POSE_STAMPED if "/micron/" in t else M.CAMERA_INFO if t.endswith("camera_info") else M.JOINT_STATE) for t in topics}
+    types = {t: (M.TRANSFORM_STAMPED if t.startswith("/SUJ/") else M.BOOL if t.endswith("_valid") else M.POSE_STAMPED if "/micron/" in t else M.CAMERA_INFO if t.endswith("camera_info") else M.JOINT_STATE) for t in topics}
     for side in ("left", "right"):
         types[f"/{RIG}/{side}/{image_topic}"] = image_type
 
     _FRAME_STATE.clear()
     _FRAME_STATE.update(layout=layout, calibration=rig.camera_true, seed=spec.seed, capsules=capsules,
                         T_cam_world=T_cam_world, T_cam_yaw=frames[:, 2].numpy(), compressed=spec.compressed,
-                        quality=spec.jpeg_quality, recorded={"left": left_ok, "right": right_ok}, imager=None)
+                        quality=spec.jpeg_quality, recorded={"left": left_ok, "right": right_ok}, imager=None,
+                        hard=hard, extras=extras)
     masks = {"left": [], "right": []}
+    second_in_view = np.zeros(n, bool)
     count = 0
     H, W = cam.height, cam.width
     with Writer(folder / "bag", version=9, storage_plugin=storage) as writer:
         conns = {t: writer.add_connection(t, types[t], typestore=M.TYPESTORE) for t in sorted(types)}
         j = 0
-        for i, images, pngs in _frames_in_order(n, jobs):
+        for i, images, pngs, second_px in _frames_in_order(n, jobs):
+            second_in_view[i] = second_px > 0
             while j < len(small) and small[j][0] <= recv[i]:
                 writer.write(conns[small[j][1]], small[j][0], small[j][2])
                 j += 1
@@ -355,9 +419,12 @@ def _record(spec: RecordingSpec, rig: Rig, folder: Path, progress, jobs: int) ->
         "lines_right_true": _fixed_list(lines["right"]),
         "mask_left_true": pa.array(masks["left"], pa.binary()),
         "mask_right_true": pa.array(masks["right"], pa.binary()),
+        "second_tool_in_view": pa.array(second_in_view, pa.bool_()),
     })
     table = table.replace_schema_metadata({"scenario": spec.scenario, "configuration": spec.configuration,
-                                           "calib_set": spec.calib_set, "trajectory": spec.trajectory})
+                                           "calib_set": spec.calib_set, "trajectory": spec.trajectory,
+                                           "video_lag_ms": repr(float(spec.video_lag_ms)),
+                                           "appearance": ",".join(look.names())})
     pq.write_table(table, folder / "truth.parquet", compression="zstd")
 
     # the designed error, as the pipeline will see it (nominal registration, measured joints)

@@ -19,6 +19,7 @@ from dvrkds.camera import (
     DVRK_SD_LEFT_INTRINSICS,
     DVRK_SD_RIGHT_DISTORTION,
     DVRK_SD_RIGHT_INTRINSICS,
+    DVRK_SD_SIZE,
     StereoCalibration,
     stereo_calibration_from_physical,
     write_ros_stereo,
@@ -89,9 +90,21 @@ class Rig:
         return ecm_fk(torch.as_tensor(ecm_q, dtype=torch.float64)).numpy() @ self.T_tip_cam_true
 
 
-def _physical_camera(rng: np.random.Generator, spread: float) -> tuple[StereoCalibration, StereoCalibration]:
-    """(true, nominal) stereo calibrations; `spread` scales how far this endoscope is from the
-    reference dVRK SD scope."""
+def scale_intrinsics(intrinsics: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(fx, fy, cx, cy) of the 640x480 SD scope -> those of a `size` (W, H) sensor with the same optics:
+    one scale, min(W / 640, H / 480), so that the SD field of view stays whole (for 16:9 the
+    vertical one stays and the horizontal one widens), and the principal point kept at the same
+    place relative to the image centre."""
+    (W, H), (w0, h0) = size, DVRK_SD_SIZE
+    s = min(W / w0, H / h0)
+    fx, fy, cx, cy = intrinsics
+    return np.array([fx * s, fy * s, (cx + 0.5 - w0 / 2) * s + W / 2 - 0.5, (cy + 0.5 - h0 / 2) * s + H / 2 - 0.5])
+
+
+def _physical_camera(rng: np.random.Generator, spread: float,
+                     size: tuple[int, int] = DVRK_SD_SIZE) -> tuple[StereoCalibration, StereoCalibration]:
+    """(true, nominal) stereo calibrations of a `size` (W, H) sensor; `spread` scales how far this
+    endoscope is from the reference dVRK SD scope (the same draws at any size)."""
     def jitter(values, rel, absolute):
         v = np.array(values, dtype=np.float64)
         return v * (1 + rel * rng.standard_normal(v.shape)) + absolute * rng.standard_normal(v.shape)
@@ -100,13 +113,16 @@ def _physical_camera(rng: np.random.Generator, spread: float) -> tuple[StereoCal
     ri = jitter(DVRK_SD_RIGHT_INTRINSICS, 0.004 * spread, 0.0) + np.r_[0, 0, 2.0 * spread * rng.standard_normal(2)]
     ld = np.array(DVRK_SD_LEFT_DISTORTION) + np.r_[0.01 * spread * rng.standard_normal(2), 0, 0, 0]
     rd = np.array(DVRK_SD_RIGHT_DISTORTION) + np.r_[0.01 * spread * rng.standard_normal(2), 0, 0, 0]
-    true = stereo_calibration_from_physical(left_intrinsics=li, right_intrinsics=ri, left_distortion=ld, right_distortion=rd)
+    if tuple(size) != DVRK_SD_SIZE:
+        li, ri = scale_intrinsics(li, size), scale_intrinsics(ri, size)
+    W, H = size
+    true = stereo_calibration_from_physical(W, H, left_intrinsics=li, right_intrinsics=ri, left_distortion=ld, right_distortion=rd)
     # What the lab's calibration found: focal lengths within ~0.05 %, principal points within ~0.12 px.
     li_n = li * (1 + 0.0005 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, li[2:] + 0.12 * rng.standard_normal(2)]
     ri_n = ri * (1 + 0.0005 * rng.standard_normal(4)) * np.r_[1, 1, 0, 0] + np.r_[0, 0, ri[2:] + 0.12 * rng.standard_normal(2)]
     ld_n = ld + np.r_[0.003 * rng.standard_normal(2), 0, 0, 0]
     rd_n = rd + np.r_[0.003 * rng.standard_normal(2), 0, 0, 0]
-    nominal = stereo_calibration_from_physical(left_intrinsics=li_n, right_intrinsics=ri_n, left_distortion=ld_n, right_distortion=rd_n)
+    nominal = stereo_calibration_from_physical(W, H, left_intrinsics=li_n, right_intrinsics=ri_n, left_distortion=ld_n, right_distortion=rd_n)
     return true, nominal
 
 
@@ -124,20 +140,20 @@ def registration_error(T_ecm_psm: np.ndarray, ecm_q0: np.ndarray, T_tip_cam: np.
     return T_ecm_cam0 @ rot @ np.linalg.inv(T_ecm_cam0) @ T_ecm_psm
 
 
-def make_rig(name: str, seed: int) -> Rig:
+def make_rig(name: str, seed: int, size: tuple[int, int] = DVRK_SD_SIZE) -> Rig:
     """The 'seen' configuration, or a 'novel' one (other base-to-base transform, other initial
-    joints, a recalibrated camera)."""
+    joints, a recalibrated camera), its endoscope's images `size` (W, H) (scale_intrinsics)."""
     rng = np.random.default_rng(seed)
     novel = name != "seen"
     if novel:
         T_ecm_psm = psm_base_for_view(wrist_in_ecm=(-0.008, 0.006, -0.155), tilt_deg=58.0, heading_deg=-35.0)
         psm_q0 = np.array(DEFAULT_PSM_Q) + np.array([0.04, -0.03, 0.0, -0.5, -0.2, 0.3])
         ecm_q0 = np.array(DEFAULT_ECM_Q) + np.array([0.03, 0.05, 0.0, 0.1])
-        camera_true, camera_nominal = _physical_camera(rng, spread=2.5)
+        camera_true, camera_nominal = _physical_camera(rng, spread=2.5, size=size)
     else:
         T_ecm_psm = psm_base_for_view()
         psm_q0, ecm_q0 = np.array(DEFAULT_PSM_Q), np.array(DEFAULT_ECM_Q)
-        camera_true, camera_nominal = _physical_camera(rng, spread=1.0)
+        camera_true, camera_nominal = _physical_camera(rng, spread=1.0, size=size)
     # The rectified left camera sits in the ECM tip frame turned by the rectification rotation
     # and offset by the scope's optics: the nominal offset is the ideal one.
     R_rect = camera_true.left.R  # rectified <- raw left

@@ -14,6 +14,16 @@ split, zstd-compressed; see `dvrkds.bags`) in ONE pass in receive order and writ
   'valid' row with valid False and the next one with valid True; pose rows are only what was sent.
 - `cp.parquet` (only when the bag has `/PSM1/measured_cp` or `/ECM/measured_cp`): arm, stamp_ns,
   receive_ns, position [3], quaternion [4].
+- `suj.parquet` (only when the bag has a setup-joint topic, `dvrkds.bags.topics.SUJ_ROLES`): arm
+  (psm | ecm), source (local_cp: the arm's base in the cart frame | cp: `/SUJ/<arm>/measured_cp`, the
+  ECM's in the cart frame, a PSM's in the ECM tip frame | js: the setup joints), stamp_ns, receive_ns,
+  pose fixed_size_list<float64>[16] (row-major 4x4, m; NaN for js), position list<float64> (the setup
+  joints; empty for poses). SUJ stamps are the time the pots were last read, so they repeat and may
+  predate the bag: they are not checked for order or range. A SUJ topic of another type (e.g. a
+  dVRK 1.x geometry_msgs/Pose without a header) is skipped with a note. QC: per stream `suj_<arm>_<source>`,
+  its count and `motion_mm` / `motion_deg` (joints: `motion`, the largest joint excursion), the largest
+  deviation from the recording's robust mean; over `ingest.suj_max_motion_mm` / `_deg` a note says
+  the setup joints moved during the recording.
 - `images_left.parquet`, `images_right.parquet`: frame_index (0.. in recording order), stamp_ns,
   receive_ns, format ('jpeg' | 'png'), data binary. CompressedImage payloads are kept as recorded;
   raw Images are encoded losslessly once, as PNG. Written in row groups of `chunk_frames` frames, so
@@ -62,11 +72,12 @@ from dvrkds.bags.records import (
     joint_state_record,
     pose_record,
 )
-from dvrkds.bags.topics import DEFAULT_PRESET, PRESETS, topics_from_params
+from dvrkds.bags.topics import DEFAULT_PRESET, PRESETS, SUJ_ROLES, topics_from_params
 from dvrkds.dataset.manifest import arm_topics
 from dvrkds.errors import InputError
 from dvrkds.params import Section
 from dvrkds.stages.integrity import check_quaternion, check_receive, check_stamp, check_values, decoded_size, shortfall
+from dvrkds.stages.suj_table import suj_qc, suj_row, write_suj
 
 JOINT_ROLES = {"psm": 6, "psm_setpoint": 6, "jaw": 1, "ecm": 4, "ecm_setpoint": 4}
 REQUIRED_ROLES = ("psm", "jaw", "ecm")
@@ -102,6 +113,8 @@ class Settings:
     chunk_frames: int
     max_undecodable_fraction: float
     max_stamp_offset_s: float
+    suj_max_motion_mm: float
+    suj_max_motion_deg: float
     preset: str = DEFAULT_PRESET
 
     @classmethod
@@ -114,7 +127,9 @@ class Settings:
             raise InputError(f"params.yaml: ingest.max_undecodable_fraction: {fraction:g} is not below 1")
         return cls(topics=topics, ecm_setpoint_topic=ecm_sp, max_gap_s=p.number("max_gap_s", positive=True),
                    chunk_frames=p.integer("chunk_frames", minimum=1), max_undecodable_fraction=fraction,
-                   max_stamp_offset_s=p.number("max_stamp_offset_s", positive=True), preset=preset)
+                   max_stamp_offset_s=p.number("max_stamp_offset_s", positive=True),
+                   suj_max_motion_mm=p.number("suj_max_motion_mm", positive=True),
+                   suj_max_motion_deg=p.number("suj_max_motion_deg", positive=True), preset=preset)
 
     def for_arm(self, arm: str) -> "Settings":
         """These settings reading the joints of `arm` (PSM1 | PSM2 | PSM3, the manifest's `arm`), in either preset."""
@@ -260,10 +275,21 @@ def _ingest(bag_path: Path, out: Path, settings: Settings, png_level: int) -> di
             if topic in avail:
                 bag.require_topic(topic, (POSE_STAMPED, TRANSFORM_STAMPED))
                 handlers[topic] = ("cp", arm)
+        suj_notes: list[str] = []
+        for role, (arm, source) in SUJ_ROLES.items():
+            topic = getattr(tm, role)
+            if topic in avail:
+                try:
+                    bag.require_topic(topic, (JOINT_STATE,) if source == "js" else (POSE_STAMPED, TRANSFORM_STAMPED))
+                except InputError as err:  # optional: a SUJ topic we cannot read leaves the rest of the bag usable
+                    suj_notes.append(f"setup joints: {err} (skipped)")
+                    continue
+                handlers[topic] = ("suj", role)
 
         joints: dict[str, list] = {r: [] for r in JOINT_ROLES}
         tracker_rows: list[tuple] = []
         cp_rows: list[tuple] = []
+        suj_rows: list[tuple] = []
         infos: dict[str, dict] = {}
         info_counts = {"left": 0, "right": 0}
         sinks = {s: _ImageSink(out / f"images_{s}.parquet", chunk) for s in ("left", "right")}
@@ -323,12 +349,14 @@ def _ingest(bag_path: Path, out: Path, settings: Settings, png_level: int) -> di
                         rec = pose_record(msg)
                         _check_pose(rec, span, settings.max_stamp_offset_s)
                         cp_rows.append((key, rec.stamp_ns, receive_ns, rec.position, rec.quaternion))
+                    elif kind == "suj":
+                        suj_rows.append(suj_row(key, msg, receive_ns))
                 except RecordError as err:
                     raise InputError(f"bag {bag_path}: topic {topic}: message {i}: {err}") from None
         finally:
             for s in sinks.values():
                 s.close()
-        notes = list(bag.notes)
+        notes = list(bag.notes) + suj_notes
         topic_of = {v: k for k, v in handlers.items()}
         for topic, (listed, in_metadata) in bag.expected_counts(list(handlers)).items():
             why = shortfall(topic, index[topic], listed, in_metadata)
@@ -381,6 +409,8 @@ def _ingest(bag_path: Path, out: Path, settings: Settings, png_level: int) -> di
             "position": _fsl(np.array([r[3] for r in cp_rows]).reshape(-1, 3), 3),
             "quaternion": _fsl(np.array([r[4] for r in cp_rows]).reshape(-1, 4), 4),
         }), out / "cp.parquet", compression="zstd")
+    if suj_rows:
+        write_suj(out / "suj.parquet", suj_rows)
     for side in ("left", "right"):
         if side in infos:
             infos[side]["count"] = info_counts[side]
@@ -401,6 +431,10 @@ def _ingest(bag_path: Path, out: Path, settings: Settings, png_level: int) -> di
             q = _stream_qc(np.array([r[2] for r in pose], np.int64), np.array([r[3] for r in pose], np.int64), max_gap_s)
             q.update(topic=tm.tracker[tool], valid_messages=len(valid), valid_false=int(sum(1 for r in valid if not r[4])))
             streams[f"tracker_{tool}"] = q
+    suj_streams, suj_moved = suj_qc(suj_rows, {r: getattr(tm, r) for r in SUJ_ROLES}, settings.suj_max_motion_mm,
+                                    settings.suj_max_motion_deg)
+    streams.update(suj_streams)
+    notes += suj_moved
     missing = [t for t in (*tm.tracker.values(),) if t not in avail]
     for side in ("left", "right"):
         streams[f"image_{side}"]["undecodable"] = len(undecodable[side])

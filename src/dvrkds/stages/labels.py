@@ -32,7 +32,8 @@ from dvrkds.labels.ground_truth import GroundTruth, ground_truth, streams_from_t
 from dvrkds.labels.observation import observed_pose
 from dvrkds.labels.smoothing import SmootherParams
 from dvrkds.params import Section
-from dvrkds.registration import Registration, TrackerCalibration
+from dvrkds.registration import TrackerCalibration
+from dvrkds.stages.suj_table import resolve_registration
 
 LABELS_FILE = "labels.parquet"
 INTERPOLATIONS = ("smoother", "slerp")
@@ -93,10 +94,13 @@ def make_labels(tracker_path: Path, frames_path: Path, tracker_yaml: Path | None
                 params: Settings) -> tuple[pa.Table, dict]:
     """Labels table (module docstring) and a QC dict for one trajectory. tracker_yaml None or a
     missing file: the calibration set has no tracker, allowed when tracker.parquet has no rows."""
-    registration = Registration.read(registration_yaml)
+    registration = resolve_registration(registration_yaml, Path(tracker_path).parent)  # ingest's folder: its suj.parquet
     frames = _read_parquet(frames_path, ["pair_index", "stamp_ns", "psm_q", "jaw", "ecm_q"])
     tracker = _read_parquet(tracker_path, ["tool", "stamp_ns", "valid", "position", "quaternion"])
     stamps = frames.column("stamp_ns").to_numpy().astype(np.int64)
+    # the tracker is on the joints' clock: the instant of each frame there (sync: stamp minus the video lag)
+    instants = (frames.column("joints_stamp_ns").to_numpy().astype(np.int64) if "joints_stamp_ns" in frames.column_names
+                else stamps)
     if len(stamps) == 0:
         raise InputError(f"{frames_path}: no frames")
     has_calib = tracker_yaml is not None and Path(tracker_yaml).is_file()
@@ -109,7 +113,7 @@ def make_labels(tracker_path: Path, frames_path: Path, tracker_yaml: Path | None
     else:
         calib = TrackerCalibration.read(tracker_yaml)
         streams = streams_from_table(tracker, calib, source=str(tracker_path))
-        gt = ground_truth(streams, calib, stamps, params.smoother(), params.max_dropout_s, source=str(tracker_path))
+        gt = ground_truth(streams, calib, instants, params.smoother(), params.max_dropout_s, source=str(tracker_path))
     psm = np.asarray(frames.column("psm_q").to_pylist(), dtype=np.float64).reshape(-1, 6)
     jaw = frames.column("jaw").to_numpy().astype(np.float64)
     ecm = np.asarray(frames.column("ecm_q").to_pylist(), dtype=np.float64).reshape(-1, 4)

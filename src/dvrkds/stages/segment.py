@@ -28,13 +28,16 @@ from dvrkds.vision.segmentation import BACKENDS, PNG_MASK, make_segmenter
 # single-channel 8-bit PNG, fast: no PNG row filter (masks are flat), zlib level 1 (~0.7 ms, ~3 KB)
 MASK_SCHEMA = pa.schema([("pair_index", pa.int32()), ("mask_left", pa.binary()), ("mask_right", pa.binary())])
 _SEGMENTERS: dict[str, Any] = {}  # per worker process, by back-end configuration
-HSV_KEYS = ("sat_min", "sat_max", "open_px", "close_px", "min_area_px", "edge_chroma", "edge_px")
+HSV_KEYS = ("sat_min", "sat_max", "open_px", "close_px", "min_area_px", "edge_chroma", "edge_px", "grey_bg_border",
+            "grey_bg_contrast", "specular_v", "min_width_px", "comp_chroma_max", "prior_dilate_px", "prior_min_overlap",
+            "prior_bg_ratio")
 
 
 @dataclass(frozen=True)
 class Settings:
     """params.yaml `segment`: the back-end (hsv | sam2 | files), its inputs (a SAM 2 checkpoint, the
-    folder of mask files: relative to the workspace root) and the hsv back-end's thresholds."""
+    folder of mask files: relative to the workspace root), the hsv back-end's colour model and how
+    it uses a kinematic prior (`prior_*`)."""
 
     backend: str
     sam2_checkpoint: str
@@ -46,6 +49,14 @@ class Settings:
     min_area_px: int
     edge_chroma: float
     edge_px: int
+    grey_bg_border: float
+    grey_bg_contrast: float
+    specular_v: int
+    min_width_px: int
+    comp_chroma_max: float
+    prior_dilate_px: int
+    prior_min_overlap: float
+    prior_bg_ratio: float
 
     @classmethod
     def from_params(cls, params: Section) -> "Settings":
@@ -54,7 +65,11 @@ class Settings:
                   sat_min=p.integer("sat_min", minimum=0), sat_max=p.integer("sat_max", minimum=0),
                   open_px=p.integer("open_px", minimum=0), close_px=p.integer("close_px", minimum=0),
                   min_area_px=p.integer("min_area_px", minimum=0), edge_chroma=p.number("edge_chroma", minimum=0),
-                  edge_px=p.integer("edge_px", minimum=0))
+                  edge_px=p.integer("edge_px", minimum=0), grey_bg_border=p.number("grey_bg_border", minimum=0),
+                  grey_bg_contrast=p.number("grey_bg_contrast", minimum=0), specular_v=p.integer("specular_v", minimum=0),
+                  min_width_px=p.integer("min_width_px", minimum=0), comp_chroma_max=p.number("comp_chroma_max", minimum=0),
+                  prior_dilate_px=p.integer("prior_dilate_px", minimum=0),
+                  prior_min_overlap=p.number("prior_min_overlap", minimum=0), prior_bg_ratio=p.number("prior_bg_ratio", minimum=0))
         if not out.sat_min <= out.sat_max <= 255:
             raise InputError(f"params.yaml: segment.sat_min, sat_max: need 0 <= sat_min <= sat_max <= 255, got {out.sat_min}, {out.sat_max}")
         if out.backend == "files" and not out.masks_dir:
@@ -70,8 +85,8 @@ class Settings:
         return self
 
     def options(self, trajectory: str) -> dict[str, Any]:
-        """make_segmenter's keyword arguments for one trajectory (the thresholds for hsv only)."""
-        hsv = {k: getattr(self, k) for k in HSV_KEYS} if self.backend == "hsv" else {}
+        """make_segmenter's keyword arguments for one trajectory (the colour model's options for hsv and sam2, its prompt)."""
+        hsv = {k: getattr(self, k) for k in HSV_KEYS} if self.backend in ("hsv", "sam2") else {}
         return dict(trajectory=trajectory, sam2_checkpoint=self.sam2_checkpoint, masks_dir=self.masks_dir, **hsv)
 
 

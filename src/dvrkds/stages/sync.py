@@ -1,19 +1,23 @@
 """Stage sync: stereo pairs at `sync.rate_hz`, the joints interpolated at the kept pairs' stamps.
 
-`sync_trajectory(ingest_dir, out_dir, settings)` reads ingest/<traj>/ (under data/interim)
-(`images_*.parquet` stamps only, `joints.parquet`) and writes out_dir/:
+`sync_trajectory(ingest_dir, lag_dir, out_dir, settings)` reads ingest/<traj>/ (under data/interim)
+(`images_*.parquet` stamps only, `joints.parquet`) and lag/<traj>/lag.json, and writes out_dir/:
 
 - `frames.parquet`: one row per kept stereo pair, in stamp order: pair_index (the pair's index among
   ALL stereo pairs of the recording, so at 15 Hz from a 30 Hz camera 0, 2, 4, ...: every later stage
   keys its rows by it), stamp_ns (left header stamp), right_stamp_ns, left_frame_index,
   right_frame_index (rows of the ingest images tables, in recording order; = DeepLabCut rows),
+  joints_stamp_ns (the same instant on the joints' and tracker's clock: stamp_ns minus the video lag),
   psm_q fixed_size_list<float64>[6], jaw float64, ecm_q fixed_size_list<float64>[4] (rad / m, the
-  MEASURED joints linearly interpolated at stamp_ns from the 100 Hz streams), joints_valid bool. A
-  pair stamp outside a stream, or between two samples more than `max_interpolation_gap_s` apart, is
+  MEASURED joints linearly interpolated at joints_stamp_ns from the 100 Hz streams), joints_valid bool.
+  An instant outside a stream, or between two samples more than `max_interpolation_gap_s` apart, is
   not interpolated (no extrapolation past gaps): its joints are NaN and joints_valid is False.
+  The lag (`sync.lag`): `auto` applies the lag stage's `video_lag_ms` (its estimate, or 0 when that had
+  low confidence), a number applies that many ms (0: none).
 - `qc.json`: rate_hz, pairs (kept) of stereo_pairs (found), left / right frames without a partner
   (counts and frame indices), the left-right stamp offset (median / max, ms), invalid joint rows per
-  stream.
+  stream, and the lag applied (video_lag_ms, lag_source auto | fixed, the lag stage's estimate_ms,
+  confidence and low_confidence).
 
 Pairing (`pair_stereo`): left and right frames are matched one-to-one by header stamp, each left
 frame with the nearest right frame within the tolerance, scanning both sorted streams once.
@@ -36,6 +40,7 @@ import pyarrow.parquet as pq
 
 from dvrkds.errors import InputError
 from dvrkds.params import Section
+from dvrkds.stages.lag import read_lag
 from dvrkds.timeseries import resample
 
 JOINT_WIDTH = {"psm": 6, "jaw": 1, "ecm": 4}
@@ -50,12 +55,20 @@ class Settings:
     rate_hz: float
     stereo_tolerance_ms: float
     max_interpolation_gap_s: float
+    lag_ms: float | None  # None: auto (the lag stage's)
 
     @classmethod
     def from_params(cls, params: Section) -> "Settings":
         p = params.section("sync")
+        raw = p.get("lag")
+        if raw == "auto":
+            lag = None
+        elif isinstance(raw, (int, float)) and not isinstance(raw, bool) and np.isfinite(raw):
+            lag = float(raw)
+        else:
+            raise InputError(f"params.yaml: sync.lag: {raw!r} is neither auto nor a number of ms")
         return cls(rate_hz=p.number("rate_hz", positive=True), stereo_tolerance_ms=p.number("stereo_tolerance_ms", minimum=0),
-                   max_interpolation_gap_s=p.number("max_interpolation_gap_s", positive=True))
+                   max_interpolation_gap_s=p.number("max_interpolation_gap_s", positive=True), lag_ms=lag)
 
 
 def pair_stereo(left_ns: np.ndarray, right_ns: np.ndarray, tolerance_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,10 +128,24 @@ def _fsl(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(values, np.float64).reshape(-1), pa.float64()), width)
 
 
-def sync_trajectory(ingest_dir: Path | str, out_dir: Path | str, settings: Settings) -> dict[str, Any]:
-    """Pair, keep the pairs at settings.rate_hz and interpolate the joints there (see the module
-    docstring). Returns the QC record."""
+def applied_lag(lag_dir: Path | str | None, settings: Settings) -> dict[str, Any]:
+    """The lag sync applies and where it comes from: {video_lag_ms, lag_source, estimate_ms, confidence,
+    low_confidence} (the estimate's fields None without a lag record)."""
+    if settings.lag_ms is None and lag_dir is None:
+        raise InputError("params.yaml: sync.lag is auto, which needs the lag stage's record (data/interim/lag/<trajectory>)")
+    rec = read_lag(lag_dir) if lag_dir is not None and (settings.lag_ms is None or (Path(lag_dir) / "lag.json").is_file()) else {}
+    out = {"estimate_ms": rec.get("estimate_ms"), "confidence": rec.get("confidence"), "low_confidence": rec.get("low_confidence")}
+    if settings.lag_ms is None:
+        return {"video_lag_ms": float(rec["video_lag_ms"]), "lag_source": "auto", **out}
+    return {"video_lag_ms": settings.lag_ms, "lag_source": "fixed", **out}
+
+
+def sync_trajectory(ingest_dir: Path | str, lag_dir: Path | str | None, out_dir: Path | str, settings: Settings) -> dict[str, Any]:
+    """Pair, keep the pairs at settings.rate_hz and interpolate the joints at their instants (see the
+    module docstring; lag_dir None: no lag record, only with a fixed sync.lag). Returns the QC record."""
     src, out = Path(ingest_dir), Path(out_dir)
+    lag = applied_lag(lag_dir, settings)
+    lag_ns = int(round(lag["video_lag_ms"] * 1e6))
     stamps = {}
     for side in ("left", "right"):
         path = src / f"images_{side}.parquet"
@@ -132,6 +159,7 @@ def sync_trajectory(ingest_dir: Path | str, out_dir: Path | str, settings: Setti
     kept = pairs_at_rate(stamps["left"][1][li_all], settings.rate_hz)  # indices among all pairs
     li, ri = li_all[kept], ri_all[kept]
     at = stamps["left"][1][li]
+    joints_at = at - lag_ns
     res: dict[str, np.ndarray] = {}
     valid = np.ones(len(at), bool)
     invalid_counts = {}
@@ -143,7 +171,7 @@ def sync_trajectory(ingest_dir: Path | str, out_dir: Path | str, settings: Setti
         vals = np.stack([np.asarray(v, np.float64) for v in rows["position"]])
         if vals.shape[1] != width:
             raise InputError(f"{src / 'joints.parquet'}: {role} positions have {vals.shape[1]} values, expected {width}")
-        v, ok = resample(rows["stamp_ns"].to_numpy(np.int64), vals, at, int(round(max_gap_s * 1e9)))
+        v, ok = resample(rows["stamp_ns"].to_numpy(np.int64), vals, joints_at, int(round(max_gap_s * 1e9)))
         res[role] = v
         valid &= ok
         invalid_counts[role] = int((~ok).sum())
@@ -155,6 +183,7 @@ def sync_trajectory(ingest_dir: Path | str, out_dir: Path | str, settings: Setti
         "right_stamp_ns": pa.array(stamps["right"][1][ri], pa.int64()),
         "left_frame_index": pa.array(stamps["left"][0][li], pa.int32()),
         "right_frame_index": pa.array(stamps["right"][0][ri], pa.int32()),
+        "joints_stamp_ns": pa.array(joints_at, pa.int64()),
         "psm_q": _fsl(res["psm"], 6),
         "jaw": pa.array(res["jaw"][:, 0], pa.float64()),
         "ecm_q": _fsl(res["ecm"], 4),
@@ -173,6 +202,7 @@ def sync_trajectory(ingest_dir: Path | str, out_dir: Path | str, settings: Setti
         "stereo_offset_ms": {"median": float(np.median(off)) if n else None, "max_abs": float(np.abs(off).max()) if n else None},
         "tolerance_ms": settings.stereo_tolerance_ms, "max_interpolation_gap_s": max_gap_s,
         "joints_invalid": invalid_counts, "pairs_joints_invalid": int((~valid).sum()),
+        **lag,
     }
     (out / "qc.json").write_text(json.dumps(qc, indent=1))
     return qc

@@ -18,7 +18,18 @@ shaft. The shaft, though, always runs out of the image (it is 40 cm long). So:
    fitted to the edge pixels along the same stretch of shaft as edge 1 (so a partly occluded edge
    still counts), the one with most such pixels.
 4. A strict step tolerance first; if no pair is found, a looser one (ragged segmented edges).
+5. If still none, the close-up pass: edges converging by up to 16 degrees (a shaft close to the
+   camera; 8 before), each with at least 100 edge pixels, since the angle between short edges is
+   too uncertain to tell perspective from a wrong pair.
 Frames without two such edges are reported not valid (lines NaN).
+
+Pixel thresholds are given for a 640x480 image and scaled by the mask's diagonal / 800 (lengths and
+separations one for one; tolerances of pixel noise never below their 640x480 value), so the same
+call works on SD and HD masks.
+
+With `expected`, the two edges projected from the kinematics (`dvrkds.tool.shaft_lines`), the
+edges may converge by the expected edges' angle plus a margin (instead of the bounds of 3 and 5), and
+each found edge must lie near its own expected one, on the same side (the hand-eye error's reach).
 """
 
 from __future__ import annotations
@@ -38,6 +49,59 @@ class ShaftLines:
 
 
 INVALID = ShaftLines(np.full((2, 2), np.nan), False)
+
+#: the image diagonal (px) the pixel thresholds are given for (640x480)
+REFERENCE_DIAGONAL = 800.0
+
+
+@dataclass(frozen=True)
+class _Px:
+    """The pixel thresholds at one mask's size (see the module docstring)."""
+
+    length: float  # scale of lengths: diagonal / REFERENCE_DIAGONAL
+    noise: float  # scale of pixel-noise tolerances: max(1, length)
+    min_run: int
+    min_separation: float
+
+    @classmethod
+    def of(cls, shape: tuple[int, ...], min_run_px: int, min_separation_px: float) -> "_Px":
+        s = math.hypot(shape[0], shape[1]) / REFERENCE_DIAGONAL
+        return cls(s, max(1.0, s), max(2, int(round(min_run_px * s))), min_separation_px * s)
+
+
+@dataclass(frozen=True)
+class _Prior:
+    """The expected edges (2, 2) (theta, rho) and how far a found edge may lie from its own:
+    `angle` (rad) and `offset` (px, measured where the found edge has its edge pixels)."""
+
+    lines: np.ndarray
+    angle: float
+    offset: float
+
+    def gaps(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
+        """(2, 2): per expected edge, |angle difference| (rad) and |offset| (px) at point p."""
+        out = np.empty((2, 2))
+        for i, (te, re) in enumerate(self.lines):
+            tb, rb = _same_branch(theta, rho, float(te))
+            out[i] = abs(tb - te), abs(_offset(p, tb, rb) - _offset(p, float(te), float(re)))
+        return out
+
+    def near(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
+        """(2,) whether the line lies near each expected edge."""
+        g = self.gaps(theta, rho, p)
+        return (g[:, 0] <= self.angle) & (g[:, 1] <= self.offset)
+
+    def pair_fits(self, l1: tuple[float, float], l2: tuple[float, float], p: np.ndarray) -> bool:
+        """Whether edge 1 and edge 2 lie near the two expected edges, one each, edge 2 on the
+        side of edge 1 that its expected edge is (a hand-eye error moves both edges together)."""
+        side = _offset(p, *_same_branch(l2[0], l2[1], l1[0])) - _offset(p, *l1)
+        n1, n2 = self.near(*l1, p), self.near(*l2, p)
+        for a, b in ((0, 1), (1, 0)):
+            ta, ra = self.lines[a]
+            tb, rb = _same_branch(float(self.lines[b, 0]), float(self.lines[b, 1]), float(ta))
+            if n1[a] and n2[b] and (_offset(p, tb, rb) - _offset(p, float(ta), float(ra))) * side > 0:
+                return True
+        return False
 
 
 def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, size: tuple[int, int], dist: float, gap: float,
@@ -80,7 +144,7 @@ def _fit(points: np.ndarray) -> tuple[float, float]:
     return theta, float(x0) * c + float(y0) * s + half
 
 
-def _grow_fit(run: np.ndarray, min_points: int = 16, step_px: float = 1.5, look: int = 8,
+def _grow_fit(run: np.ndarray, min_points: int, step_px: float, look: int,
               trim: float = 0.1) -> tuple[np.ndarray, float, float]:
     """The part of the run (ordered from the image border inwards) that is the straight shaft edge,
     and its line (least squares). The shaft edge ends where the clevis begins, a step of a few px:
@@ -144,10 +208,10 @@ def _canny_near_mask(mask: np.ndarray, low: float, high: float) -> np.ndarray:
     return edges
 
 
-def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int):
+def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
     edges = _canny_near_mask(mask, canny_low, canny_high)
-    found = cv2.HoughLines(edges, 1, math.pi / 180, int(hough_threshold))
+    found = cv2.HoughLines(edges, 1, math.pi / 180, max(1, int(round(hough_threshold * px.length))))
     if found is None:
         return None
     H, W = mask.shape
@@ -160,14 +224,14 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     pts = nz.reshape(-1, 2).astype(np.float64)  # (x, y) in row-major order, as np.nonzero gives
     found = found[:candidates, 0, :].astype(np.float64)
     # distinct lines only (HoughLines returns the same edge from neighbouring cells)
-    near = (np.abs(found[:, None, 0] - found[None, :, 0]) < 3.0) & (np.abs(found[:, None, 1] - found[None, :, 1]) < 0.03)
+    near = (np.abs(found[:, None, 0] - found[None, :, 0]) < 3.0 * px.length) & (np.abs(found[:, None, 1] - found[None, :, 1]) < 0.03)
     keep: list[int] = []
     for i in range(len(found)):
         if not near[i, keep].any():
             keep.append(i)
     cand = found[keep]
-    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0)]
-    return pts, found, _BorderRuns(pts, cand, (W, H))
+    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0 * px.length)]
+    return pts, found, _BorderRuns(pts, cand, (W, H), px)
 
 
 class _BorderRuns:
@@ -175,72 +239,86 @@ class _BorderRuns:
     and kept for the second pass. `order` lists the candidates by their count of nearby edge pixels,
     an upper bound of their run's length, most first."""
 
-    def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int]) -> None:
-        self.pts, self.cand, self.size = pts, cand, size
+    def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int], px: _Px) -> None:
+        self.pts, self.cand, self.size, self.px = pts, cand, size, px
         self.dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0]) if len(cand) else None
-        self.bound = (self.dist < 2.5).sum(axis=0) if len(cand) else np.zeros(0, int)
+        self.bound = (self.dist < 2.5 * px.noise).sum(axis=0) if len(cand) else np.zeros(0, int)
         self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
         self._runs: dict[int, np.ndarray | None] = {}
 
     def run(self, k: int) -> np.ndarray | None:
         if k not in self._runs:
-            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.size, 2.5, 4.0, 3.0)
+            px = self.px
+            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.size, 2.5 * px.noise,
+                                             4.0 * px.length, 3.0 * px.noise)
         return self._runs[k]
 
 
-def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: _BorderRuns,
-                      min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0) -> ShaftLines:
-    """One pass of `shaft_lines` with the given step tolerance, on `_candidates`' output."""
+def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: _BorderRuns, px: _Px,
+                      max_angle: float, min_support: int, prior: _Prior | None) -> ShaftLines:
+    """One pass of `shaft_lines` with the given step tolerance (px at 640x480), on `_candidates`'
+    output; max_angle (rad): how far from parallel the edges may be; min_support: the fewest edge
+    pixels each edge needs (px at the mask's size)."""
+    min_run, sep, step = px.min_run, px.min_separation, step_px * px.noise
+    min_points, look = max(4, int(round(16 * px.length))), max(4, int(round(8 * px.length)))
     # edge 1: the longest straight run (the first candidate of equals). A line's nearby edge pixels
     # bound its run's length, and _grow_fit never lengthens a run: so candidates are visited by
     # that bound and the search stops once no rest can beat the best.
     first, first_k = None, -1
     for k in runs.order:
-        if runs.bound[k] < min_run_px or (first is not None and runs.bound[k] < first[0]):
+        if runs.bound[k] < min_run or (first is not None and runs.bound[k] < first[0]):
             break
         raw = runs.run(k)
-        if raw is None or len(raw) < min_run_px or (first is not None and len(raw) < first[0]):
+        if raw is None or len(raw) < min_run or (first is not None and len(raw) < first[0]):
             continue
-        run, th, rh = _grow_fit(raw, step_px=step_px)
-        if len(run) >= min_run_px and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
+        run, th, rh = _grow_fit(raw, min_points, step, look)
+        if prior is not None and not prior.near(th, rh, run.mean(axis=0)).any():
+            continue
+        if len(run) >= min_run and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
             first, first_k = (len(run), th, rh, run), k
     if first is None:
         return INVALID
     n1, t1, r1, run1 = first
+    if n1 < min_support:
+        return INVALID
     # the other edge: along the same stretch of shaft as the first edge's run (it may be partly
     # hidden, so it need not reach the border itself), nearly parallel, on the other side
     d1 = np.array([-math.sin(t1), math.cos(t1)])
     along = pts @ d1
     t_run = run1 @ d1
     lo, hi = float(t_run.min()), float(t_run.max())
-    span = pts[(along >= lo - 2) & (along <= hi + 2)]
+    span = pts[(along >= lo - 2 * px.length) & (along <= hi + 2 * px.length)]
     c1 = run1.mean(axis=0)
     best = None
     tried: list[tuple[float, float]] = []
     for rho, theta in found:
         tb, rb = _same_branch(float(theta), float(rho), t1)
-        if abs(tb - t1) > math.radians(max_angle_deg):
+        if abs(tb - t1) > max_angle:
             continue
-        if any(abs(rb - r0) < 3.0 and abs(tb - t0) < 0.03 for r0, t0 in tried):
+        if any(abs(rb - r0) < 3.0 * px.length and abs(tb - t0) < 0.03 for r0, t0 in tried):
             continue
         tried.append((rb, tb))
-        if abs(_offset(c1, tb, rb) - _offset(c1, t1, r1)) < min_separation_px:
+        if abs(_offset(c1, tb, rb) - _offset(c1, t1, r1)) < sep:
             continue
         th, rh, sel = float(theta), float(rho), None
         for dist in (2.5, 1.5, 1.5):
             d = np.abs(span[:, 0] * math.cos(th) + span[:, 1] * math.sin(th) - rh)
-            sel = span[d < dist]
-            if len(sel) < max(min_run_px // 2, 0.3 * n1):
+            sel = span[d < dist * px.noise]
+            if len(sel) < max(min_run // 2, 0.3 * n1):
                 sel = None
                 break
             th, rh = _fit(sel)
         if sel is None:
             continue
         tb2, rb2 = _same_branch(th, rh, t1)
-        if abs(tb2 - t1) > math.radians(max_angle_deg) or abs(_offset(c1, tb2, rb2) - _offset(c1, t1, r1)) < min_separation_px:
+        if abs(tb2 - t1) > max_angle or abs(_offset(c1, tb2, rb2) - _offset(c1, t1, r1)) < sep:
             continue
         mid = (c1 + _project(c1, tb2, rb2)) / 2
         if not _inside(mask, mid):
+            continue
+        if len(sel) < min_support:
+            continue
+        if prior is not None and not prior.pair_fits((t1, r1), (th, rh), sel.mean(axis=0)):
             continue
         if best is None or len(sel) > best[0]:
             best = (len(sel), th, rh)
@@ -249,8 +327,8 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
     n2, t2, r2 = best
     lines = np.array([[t1, r1], [t2, r2]], dtype=np.float64)
     order = np.argsort(lines[:, 1])
-    runs = (n1, n2)
-    return ShaftLines(lines[order], True, (runs[order[0]], runs[order[1]]))
+    counts = (n1, n2)
+    return ShaftLines(lines[order], True, (counts[order[0]], counts[order[1]]))
 
 
 def _offset(p: np.ndarray, theta: float, rho: float) -> float:
@@ -297,8 +375,12 @@ def _inside(mask: np.ndarray, p: np.ndarray) -> bool:
 
 def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150, hough_threshold: int = 20,
                 min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0,
-                candidates: int = 30, step_px: tuple[float, ...] = (1.5, 2.5)) -> ShaftLines:
+                candidates: int = 30, step_px: tuple[float, ...] = (1.5, 2.5), closeup_angle_deg: float = 16.0,
+                closeup_min_run_px: int = 100, expected: np.ndarray | None = None, prior_margin_deg: float = 4.0,
+                prior_angle_deg: float = 10.0, prior_offset_px: float = 100.0) -> ShaftLines:
     """The two shaft edge lines of one (H, W) uint8 0/255 mask (see the module docstring).
+
+    Pixel figures are for a 640x480 image; they scale with the mask's diagonal.
 
     Args:
         canny_low, canny_high: cv2.Canny thresholds.
@@ -308,17 +390,41 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
         min_separation_px: the least distance between the two edges.
         step_px: where a shaft edge is taken to end (px off its line); tried in turn, strict first:
             a strict cut keeps the fit off the clevis, a looser one still finds ragged edges.
+        closeup_angle_deg, closeup_min_run_px: without `expected`, when no pair is found within
+            max_angle_deg, edges converging by up to closeup_angle_deg (a close-up's converge by 10-15
+            degrees) are taken if each has that many edge pixels: a close-up's shaft is large, and
+            short edges' angles are too uncertain to tell convergence from a wrong pair.
+        expected: None, or (2, 2) (theta, rho): the two shaft edges projected from the kinematics
+            (`dvrkds.tool.shaft_lines` at theta_obs, in this mask's pixels); non-finite: ignored.
+            It replaces max_angle_deg and the close-up pass.
+        prior_margin_deg: with `expected`, the edges may converge by the expected edges' angle
+            plus this.
+        prior_angle_deg, prior_offset_px: with `expected`, how far (angle; offset where the found
+            edge has its pixels) each found edge may lie from its expected one: the reach of the
+            hand-eye and joint errors.
 
     Returns:
         ShaftLines; `valid` is False (lines NaN) when two such edges are not found.
     """
     if mask.ndim != 2:
         raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
-    prep = _candidates(mask, canny_low, canny_high, hough_threshold, candidates)
+    px = _Px.of(mask.shape, min_run_px, min_separation_px)
+    prior = None
+    bounds = [(math.radians(max_angle_deg), 0), (math.radians(closeup_angle_deg), int(round(closeup_min_run_px * px.length)))]
+    if expected is not None:
+        e = np.asarray(expected, np.float64)
+        if e.shape != (2, 2):
+            raise ValueError(f"expected must be (2, 2) (theta, rho) of two edges, got shape {e.shape}")
+        if np.isfinite(e).all():
+            prior = _Prior(e, math.radians(prior_angle_deg), prior_offset_px * px.length)
+            tb, _ = _same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
+            bounds = [(abs(tb - float(e[0, 0])) + math.radians(prior_margin_deg), 0)]
+    prep = _candidates(mask, canny_low, canny_high, hough_threshold, candidates, px)
     if prep is None:
         return INVALID
-    for step in step_px:
-        r = _shaft_lines_once(step, mask, *prep, min_run_px, max_angle_deg, min_separation_px)
-        if r.valid:
-            return r
+    for max_angle, min_support in bounds:
+        for step in step_px:
+            r = _shaft_lines_once(step, mask, *prep, px, max_angle, min_support, prior)
+            if r.valid:
+                return r
     return INVALID

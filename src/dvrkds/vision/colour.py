@@ -1,0 +1,186 @@
+"""The colour model of the hsv back-end: pure functions on rectified BGR / HSV images.
+
+The instrument is grey (dark shaft, light metal), low in saturation. On real frames the
+low-saturation pixels also hold things that are not the tool: specular highlights and pale tissue,
+suture thread, and, on a bench, a white or grey drape that fills most of the image. Each function
+below removes one of them; `dvrkds.vision.segmentation.HsvSegmenter` chains them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+#: width (px) of the image border band that tells a grey background (the tool crosses it only where it enters)
+BORDER_PX = 4
+
+
+def disk(size: int) -> np.ndarray | None:
+    """Elliptic structuring element of `size` px (None when size <= 1: no morphology)."""
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)) if size > 1 else None
+
+
+def saturation_mask(hsv: np.ndarray, sat_min: int, sat_max: int) -> tuple[np.ndarray, int]:
+    """(H, W, 3) HSV -> ((H, W) uint8 0/255, threshold): pixels whose saturation is at most a
+    per-image threshold.
+
+    The threshold is Otsu's on the saturation histogram (tool vs background), clamped to
+    [sat_min, sat_max] (fixed when they are equal): drape and tissue are strongly saturated (a high
+    threshold keeps the tool's blurred edge), a pegboard much less (a high one would take the board).
+    V >= 1 leaves out the black rectification border.
+    """
+    thr = sat_min
+    if sat_max > sat_min:
+        otsu, _ = cv2.threshold(hsv[..., 1], 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        thr = int(np.clip(otsu, sat_min, sat_max))
+    mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
+    if thr > sat_min and cv2.countNonZero(mask) > 0.5 * mask.size:
+        # Otsu split the saturated occluders (rings, pegs) from a moderately saturated background
+        # and took the background for the tool: split the low-saturation class again.
+        low = hsv[..., 1][mask > 0]
+        otsu2, _ = cv2.threshold(low.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        thr = int(np.clip(otsu2, sat_min, thr - 1))
+        mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
+    return mask, thr
+
+
+def border_fraction(hsv: np.ndarray, mask: np.ndarray) -> float:
+    """Share of the lit pixels (V >= 1) of the image's border band that the mask holds."""
+    b = BORDER_PX
+    bands = [(mask[:b], hsv[:b, :, 2]), (mask[-b:], hsv[-b:, :, 2]), (mask[b:-b, :b], hsv[b:-b, :b, 2]),
+             (mask[b:-b, -b:], hsv[b:-b, -b:, 2])]
+    lit = sum(cv2.countNonZero(v) for _, v in bands)
+    return sum(cv2.countNonZero(m) for m, _ in bands) / max(lit, 1)
+
+
+def _smooth_background(v: np.ndarray, weight: np.ndarray, contrast: float) -> np.ndarray:
+    """Brightness of a grey background, (h, w) float32 from (h, w) float32 brightness and weights
+    (0..1, the low-saturation share of each cell): a quadratic surface in x, y (the endoscope's
+    light falloff) fitted to the weighted cells, refitted twice without the cells that differ by more
+    than `contrast` (the tool), then a local mean of the background cells (drape folds)."""
+    h, w = v.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    xx, yy = xx / max(w, 1) - 0.5, yy / max(h, 1) - 0.5
+    A = np.stack([np.ones_like(xx), xx, yy, xx * xx, xx * yy, yy * yy], axis=-1).reshape(-1, 6)
+    b, wt = v.reshape(-1), weight.reshape(-1).copy()
+    fit = np.full_like(b, float(np.average(b, weights=wt)) if wt.sum() > 0 else 128.0)
+    for _ in range(3):
+        if wt.sum() < 12:
+            break
+        Aw = A * wt[:, None]  # weighted normal equations (6 x 6): cheaper than a least-squares solver
+        coef = np.linalg.solve(Aw.T @ A + 1e-6 * np.eye(6, dtype=np.float32), Aw.T @ b)
+        fit = np.maximum(A @ coef, 1.0)
+        wt = weight.reshape(-1) * (np.abs(b - fit) <= contrast * fit)
+    fit, wt = fit.reshape(h, w).astype(np.float32), wt.reshape(h, w).astype(np.float32)
+    den = cv2.blur(wt, (9, 9))
+    local = cv2.blur(v * wt, (9, 9)) / np.maximum(den, 1e-3)
+    return np.where(den > 0.3, local, fit)
+
+
+def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: float, sat: int) -> np.ndarray:
+    """Separate the tool from a white or grey background that the saturation mask took with it.
+
+    When the mask holds more than `border` of the image's border band, the background itself is
+    unsaturated. The tool is then what differs in brightness from the background around it by more
+    than `contrast` (relative; the background's brightness: `_smooth_background` at 1/8
+    resolution) and is grey: chroma (max - min of B, G, R) at most `sat` / 255 of max(V, 96), the
+    saturation test with a floor under V, since a dark grey's saturation is mostly sensor noise.
+    (H, W) uint8 in and out; the mask unchanged when the background is saturated or border <= 0.
+    """
+    if border <= 0 or border_fraction(hsv, mask) <= border:
+        return mask
+    H, W = mask.shape
+    small = (max(1, W // 8), max(1, H // 8))
+    v = cv2.resize(hsv[..., 2], small, interpolation=cv2.INTER_AREA).astype(np.float32)
+    low = cv2.resize(mask, small, interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+    bgf = cv2.resize(_smooth_background(v, low, contrast), (W, H), interpolation=cv2.INTER_LINEAR)
+    vf = hsv[..., 2].astype(np.float32)
+    differs = cv2.compare(cv2.absdiff(vf, bgf), bgf * contrast, cv2.CMP_GT)
+    chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
+    grey = cv2.compare(chroma, np.maximum(vf, 96.0) * (sat / 255.0), cv2.CMP_LE)
+    lit = cv2.compare(hsv[..., 2], 0, cv2.CMP_GT)
+    return cv2.bitwise_and(cv2.bitwise_and(differs, grey), lit)
+
+
+def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_width: int, specular_v: int,
+                      chroma_max: float) -> np.ndarray:
+    """Drop the blobs (outer contours, filled: cheaper than labelling every pixel) of a (H, W) uint8
+    mask that are not tool: smaller than `min_area` px; nowhere `min_width` px wide (suture
+    thread, a thin wire: the centres of the `min_width` disks that fit inside cover less than
+    min_width**2 px); mostly specular (half their pixels at V >= `specular_v`: highlights on wet
+    tissue, not the grey metal); or tinted (mean chroma, max - min of B, G, R, above `chroma_max`:
+    pale tissue). A criterion at 0 is off. Returns the mask, the dropped blobs cleared in place."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    drop = [c for c in contours if cv2.contourArea(c) < min_area]
+    if min_width > 1 or specular_v > 0 or chroma_max > 0:
+        k = disk(min_width) if min_width > 1 else None
+        for c in contours:
+            if cv2.contourArea(c) >= min_area and not _looks_like_tool(c, mask, hsv, k, min_width, specular_v, chroma_max):
+                drop.append(c)
+    if drop:
+        cv2.drawContours(mask, drop, -1, 0, thickness=cv2.FILLED)
+    return mask
+
+
+def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, hsv: np.ndarray, k_width: np.ndarray | None, min_width: int,
+                     specular_v: int, chroma_max: float) -> bool:
+    """filter_components' shape and colour tests on one blob, computed on its bounding box."""
+    x, y, w, h = cv2.boundingRect(contour)
+    blob = np.zeros((h, w), np.uint8)
+    cv2.drawContours(blob, [contour], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
+    blob = cv2.bitwise_and(blob, mask[y:y + h, x:x + w])  # without its holes
+    n = cv2.countNonZero(blob)
+    if k_width is not None:
+        core = cv2.erode(blob, k_width, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        if cv2.countNonZero(core) < min_width * min_width:
+            return False
+    box = hsv[y:y + h, x:x + w]
+    if specular_v > 0 and cv2.countNonZero(cv2.bitwise_and(cv2.compare(box[..., 2], specular_v, cv2.CMP_GE), blob)) >= 0.5 * n:
+        return False
+    if chroma_max > 0:
+        chroma = cv2.multiply(box[..., 1], box[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
+        if cv2.mean(chroma, mask=blob)[0] > chroma_max:
+            return False
+    return True
+
+
+#: margin (px, a multiple of 4) kept around the mask when refining its edges: the band grown
+#: (edge_px / 2) plus the local background window (9 cells of 4 px) plus the upsampling's cell
+ROI_MARGIN = 64
+
+
+def refine_edges(hsv: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
+    """Grow the mask to the 50 % chroma edge. Saturation is biased at a dark tool's edge (a blend of
+    a dark grey and a bright colour is nearly as saturated as the colour), so the mask is 1-1.5 px
+    too narrow; chroma (max - min of B, G, R) blends linearly, so the mask grows, within the kernel
+    `k_edge`, into pixels whose chroma is below `edge_chroma` x the local background's (mean chroma
+    of the non-tool pixels around, at 1/4 resolution). Computed on the mask's bounding box plus
+    ROI_MARGIN (aligned to the 1/4-resolution grid): only the band next to the mask can change."""
+    H, W = mask.shape
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return mask
+    x, y, w, h = cv2.boundingRect(pts)
+    m = ROI_MARGIN
+    x0, y0 = max(0, (x - m) // 4 * 4), max(0, (y - m) // 4 * 4)
+    x1, y1 = min(W, -(-(x + w + m) // 4) * 4), min(H, -(-(y + h + m) // 4) * 4)
+    if (x1 - x0) * (y1 - y0) >= 0.8 * W * H:
+        return _refine_edges_full(hsv, mask, edge_chroma, k_edge)
+    out = mask.copy()
+    out[y0:y1, x0:x1] = _refine_edges_full(hsv[y0:y1, x0:x1], mask[y0:y1, x0:x1], edge_chroma, k_edge)
+    return out
+
+
+def _refine_edges_full(hsv: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
+    # chroma = max - min of B, G, R = S * V / 255 (one multiply instead of a split and four max/min)
+    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+    H, W = mask.shape
+    small = (max(1, W // 4), max(1, H // 4))
+    bg = cv2.compare(cv2.resize(mask, small, interpolation=cv2.INTER_AREA), 128, cv2.CMP_LT)
+    bgf = bg.astype(np.float32) * (1.0 / 255.0)
+    c = cv2.resize(chroma, small, interpolation=cv2.INTER_AREA).astype(np.float32) * bgf
+    local = cv2.blur(c, (9, 9)) / np.maximum(cv2.blur(bgf, (9, 9)), 1e-3)
+    thr = cv2.resize(local * edge_chroma, (W, H), interpolation=cv2.INTER_LINEAR)
+    grow = cv2.compare(chroma.astype(np.float32), thr, cv2.CMP_LT)
+    grow = cv2.bitwise_and(grow, cv2.dilate(mask, k_edge))
+    return cv2.bitwise_or(mask, grow)

@@ -1,0 +1,124 @@
+"""Segmentation on synthetic scenes that reproduce what the colour mask got wrong on real frames:
+a tool over a white drape, specular highlights on tissue, a pale suture thread, pale tissue, and a
+second grey instrument (or retractor) that only the kinematic prior can tell from the tracked one."""
+
+import cv2
+import numpy as np
+import pytest
+
+from test_labels_common import stage_settings
+
+from dvrkds.errors import InputError
+from dvrkds.vision.segmentation import make_segmenter, prompt_box
+
+H, W = 480, 640
+SHAFT, METAL = (52, 50, 48), (170, 172, 176)
+def _smooth(rng, scale):
+    n = cv2.resize(rng.standard_normal((max(2, H // scale), max(2, W // scale))).astype(np.float32), (W, H),
+                   interpolation=cv2.INTER_CUBIC)
+    return n / np.abs(n).max()
+
+
+def _draw_tool(canvas, truth, start, end, width, shaft=SHAFT, metal=METAL):
+    """A shaft from `start` to `end` (px) then a metal wrist and two jaws; drawn on a float canvas."""
+    s, e = np.array(start, float), np.array(end, float)
+    d = (e - s) / np.linalg.norm(e - s)
+    m = np.zeros((H, W), np.uint8)
+    cv2.line(m, tuple(map(int, s)), tuple(map(int, e)), 255, width)
+    canvas[m > 0] = shaft
+    wrist = np.zeros_like(m)
+    cv2.line(wrist, tuple(map(int, e)), tuple(map(int, e + d * width)), 255, int(width * 0.8))
+    for a in (-0.35, 0.35):
+        r = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ d
+        cv2.line(wrist, tuple(map(int, e + d * width)), tuple(map(int, e + d * width + r * width * 1.2)), 255, max(6, width // 4))
+    canvas[wrist > 0] = metal
+    truth |= (m | wrist) > 0
+
+
+def _finish(canvas, rng):
+    """Optics and sensor: a slight blur and noise."""
+    img = cv2.GaussianBlur(canvas, (0, 0), 0.8) + rng.normal(0, 3, canvas.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _tissue(rng):
+    base = np.array([95, 95, 190], np.float32)
+    return base * (1 + 0.2 * _smooth(rng, 60) + 0.08 * _smooth(rng, 12))[..., None]
+
+
+def _drape(rng, grey=230.0):
+    yy, xx = np.mgrid[0:H, 0:W]
+    vignette = 1.0 - 0.35 * (((xx - W / 2) / W) ** 2 + ((yy - H / 2) / H) ** 2) * 4
+    g = grey * vignette * (1 + 0.06 * _smooth(rng, 40))
+    return np.stack([g * 0.99, g, g * 1.01], axis=-1).astype(np.float32)
+
+
+def scene(kind, seed=0):
+    """(image BGR uint8, truth mask bool, prior uint8 0/255: the truth moved by (6, -4) px)."""
+    rng = np.random.default_rng(seed)
+    truth = np.zeros((H, W), bool)
+    canvas = _drape(rng) if kind in ("drape", "grey_drape") else _tissue(rng)
+    if kind == "grey_drape":
+        canvas = _drape(rng, 150.0)
+    if kind == "specular":
+        for _ in range(14):
+            c = (int(rng.uniform(20, 300)), int(rng.uniform(20, 460)))
+            ax = (int(rng.uniform(8, 30)), int(rng.uniform(6, 20)))
+            halo = np.zeros((H, W), np.float32)
+            cv2.ellipse(halo, c, (ax[0] + 6, ax[1] + 6), rng.uniform(0, 180), 0, 360, 1.0, -1)
+            halo = cv2.GaussianBlur(halo, (0, 0), 3)
+            canvas = canvas * (1 - halo[..., None]) + halo[..., None] * np.array([225, 228, 240], np.float32)
+            cv2.ellipse(canvas, c, ax, rng.uniform(0, 180), 0, 360, (252, 252, 253), -1)
+    if kind == "thread":
+        pts = np.array([[30, 60], [120, 140], [200, 130], [260, 230], [230, 330], [330, 420], [420, 460]], np.int32)
+        cv2.polylines(canvas, [pts], False, (200, 206, 214), 7, cv2.LINE_AA)
+    if kind == "pale":
+        for c, r in (((120, 120), 60), ((200, 380), 45), ((80, 300), 35)):
+            cv2.circle(canvas, c, r, (165, 170, 212), -1, cv2.LINE_AA)
+    _draw_tool(canvas, truth, (W + 20, H - 60), (390, 230), 40)
+    if kind == "second_tool":
+        other = np.zeros((H, W), bool)
+        _draw_tool(canvas, other, (-20, H - 40), (200, 260), 38)
+    prior = np.roll(np.roll(truth.astype(np.uint8) * 255, 6, axis=1), -4, axis=0)
+    return _finish(canvas, rng), truth, prior
+
+
+def iou(mask, truth):
+    m = mask > 0
+    return (m & truth).sum() / (m | truth).sum()
+
+
+@pytest.fixture(scope="module")
+def seg():
+    """The hsv back-end with this repository's params.yaml options (the shipped defaults)."""
+    return make_segmenter("hsv", **stage_settings("segment").options("t"))
+
+
+@pytest.mark.parametrize("kind", ["tissue", "drape", "grey_drape", "specular", "thread", "pale"])
+def test_colour_model_alone_on_real_failure_modes(seg, kind):
+    """Without a prior: a white or grey drape (the saturation mask took 97 % of the image), specular
+    highlights, a pale thread and pale tissue (IoU 0.41-0.72 with the saturation mask alone)."""
+    img, truth, _ = scene(kind)
+    assert iou(seg.segment(img), truth) > 0.9
+
+
+@pytest.mark.parametrize("kind", ["tissue", "drape", "grey_drape", "specular", "thread", "pale", "second_tool"])
+def test_prior_keeps_the_tracked_tool_only(seg, kind):
+    """With a prior 7 px off the tool: every scene, including a second grey instrument elsewhere
+    (IoU 0.55 without the prior: both tools are grey)."""
+    img, truth, prior = scene(kind)
+    assert iou(seg.segment(img, "left", 0, prior=prior), truth) > 0.93
+
+
+def test_prior_shape_and_empty_prior(seg):
+    img, _, prior = scene("tissue")
+    assert seg.segment(img, prior=np.zeros_like(prior)).max() == 0  # the tool is predicted out of view
+    with pytest.raises(InputError, match="segment prior"):
+        seg.segment(img, prior=prior[:, :-1])
+
+
+def test_sam2_prompt_box_is_the_grown_prior_inside_the_image():
+    m = np.zeros((40, 50), np.uint8)
+    m[10:20, 30:45] = 255
+    assert prompt_box(m, 8).tolist() == [22, 2, 49, 27]
+    assert prompt_box(np.zeros_like(m), 8) is None
