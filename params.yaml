@@ -25,6 +25,7 @@ rectify:
   interpolation: linear # cv2.remap: linear | nearest | cubic | area
 segment:
   backend: hsv          # hsv | sam2 | files
+  prior: false          # true: segment with the kinematic prior, the silhouette of theta_obs (the labels stage's)
   sam2_checkpoint: ""   # sam2: path of a SAM 2 checkpoint (needs the sam2 package)
   masks_dir: ""         # files: <masks_dir>/<trajectory>/<left|right>/<pair_index:06d>.png
   sat_min: 40           # hsv: per-image Otsu saturation threshold, clamped to [sat_min, sat_max]
@@ -39,7 +40,9 @@ segment:
   specular_v: 230       # hsv, no prior: components with half their pixels at V >= this are specular highlights (0: off)
   min_width_px: 10      # hsv, no prior: components nowhere this wide are thread (0: off; scale with the image width, 10 at 640 px)
   comp_chroma_max: 25   # hsv, no prior: components of mean chroma (max - min of B, G, R) above this are pale tissue (0: off)
-  prior_dilate_px: 12   # prior: the tool lies within this distance (px) of the prior's silhouette: the hand-eye error in pixels
+  pixel_chroma_max: 18  # hsv: pixels of chroma (max - min of B, G, R) above this are not tool: pale tissue (0: off; the tool's stay below 13)
+  prior_max_shift_px: 150 # prior: moved to the colour evidence by up to this (px at 640 px width, scaled with it): the hand-eye error (5-15 mm at 10 cm)
+  prior_dilate_px: 25   # prior: the tool lies within this distance (px) of the moved prior: its rotation and scale error
   prior_min_overlap: 0.2 # prior: components with less than this share of their area inside the prior are another object
   prior_bg_ratio: 0     # prior: drop patches whose (S, V) is this times more frequent outside the dilated prior than inside (0: off; 4 gave no gain once grey_bg_* exists)
 features:
@@ -47,6 +50,8 @@ features:
   canny_high: 150
   hough_threshold: 20   # HoughLines votes (1 px, 1 deg cells); candidates are then refined by least squares
   min_likelihood: 0.6   # DeepLabCut keypoints below this likelihood get confidence 0
+  prior: false          # true: the shaft of theta_obs (labels) guides the lines: its edges' convergence bounds theirs
+  prior_offset_px: 100  # prior: candidate lines farther than this (px at 640 px width) from theta_obs's are not the shaft
 labels:
   max_dropout_s: 0.25        # a frame whose tracker gap (any marker) is longer than this gets gt_valid false
   process_noise_pos: 0.005   # white-acceleration density, m/s^2/sqrt(Hz) (constant-velocity Kalman + RTS)

@@ -14,16 +14,16 @@ stages:
         deps: ["data/raw/{bag}"]           # the record's bag (confined to data/raw by the stage)
         outs: ["data/interim/ingest/{item}"]
   lag:
-    desc: the video's lag behind the joints per trajectory, from the tool's image motion against its motion by the joints
+    desc: the video's lag behind the joints per trajectory, from the tool's image motion against the tracker's or the joints'
     cmd: python pipeline/lag.py
-    deps: [data/raw/manifest.yaml, data/interim/ingest, calib, pipeline/lag.py]
-    params: [lag, segment, sync.max_interpolation_gap_s]
+    deps: [data/raw/manifest.yaml, data/raw, data/interim/ingest, calib, pipeline/lag.py]
+    params: [lag, segment, sync.max_interpolation_gap_s, features.min_likelihood]
     outs: [data/interim/lag]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/interim/ingest/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml",
-               "calib/{calibration}/registration.yaml"]
+        deps: ["data/interim/ingest/{item}", "data/raw/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml",
+               "calib/{calibration}/registration.yaml", "calib/{calibration}/tracker.yaml?"]
         outs: ["data/interim/lag/{item}"]
   sync:
     desc: stereo pairs resampled to sync.rate_hz (keyed by their index in the recording), joints interpolated at their instants (stamp minus sync.lag)
@@ -48,26 +48,27 @@ stages:
         deps: ["data/interim/ingest/{item}", "data/interim/sync/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
         outs: ["data/interim/rectify/{item}"]
   segment:
-    desc: tool masks per camera (classical HSV back-end by default)
+    desc: tool masks per camera (classical HSV back-end by default; with segment.prior, guided by the silhouette of theta_obs)
     cmd: python pipeline/segment.py
-    deps: [data/raw/manifest.yaml, data/interim/rectify, pipeline/segment.py]
+    deps: [data/raw/manifest.yaml, data/interim/rectify, data/interim/labels, pipeline/segment.py]
     params: [segment]
     outs: [data/interim/segment]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/interim/rectify/{item}"]
+        deps: ["data/interim/rectify/{item}", "data/interim/labels/{item}"]
         outs: ["data/interim/segment/{item}"]
   features:
     desc: shaft edge lines (Canny + Hough) and DeepLabCut keypoints in rectified coordinates
     cmd: python pipeline/features.py
-    deps: [data/raw/manifest.yaml, data/raw, data/interim/sync, data/interim/segment, calib, pipeline/features.py]
+    deps: [data/raw/manifest.yaml, data/raw, data/interim/sync, data/interim/segment, data/interim/labels, calib, pipeline/features.py]
     params: [features]
     outs: [data/interim/features]
     meta:
       items:
         manifest: data/raw/manifest.yaml
-        deps: ["data/interim/sync/{item}", "data/interim/segment/{item}", "data/raw/{item}", "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
+        deps: ["data/interim/sync/{item}", "data/interim/segment/{item}", "data/interim/labels/{item}", "data/raw/{item}",
+               "calib/{calibration}/left.yaml", "calib/{calibration}/right.yaml"]
         outs: ["data/interim/features/{item}"]
   labels:
     desc: Kalman/RTS-smoothed tracker ground truth and the noisy joint-based observation per frame

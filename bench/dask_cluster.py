@@ -3,15 +3,18 @@
 1. Scheduling overhead: N no-op items through `StageContext.map_items`, on the local pool (`-j 2`) and as
    tasks on a `local:2` LocalCluster (started before the clock starts); ms per item for each, and the
    seconds a run spends starting and closing that cluster.
-2. The same small campaign (`dvrkds simulate`, copied into two workspaces) through `dvrkds run TARGET -j 2`
-   and `dvrkds run TARGET -j 2 --scheduler local:2` (the cluster's start included): wall time of each and
-   their ratio (target: within 10 %), and whether the outputs are the same bytes, or the same Parquet
-   table contents where only the file bytes differ.
+2. The same small campaign (`dvrkds simulate`, copied into a fresh workspace for each run) through
+   `dvrkds run TARGET -j 2` and `dvrkds run TARGET -j 2 --scheduler local:2` (the cluster's start
+   included), in `--rounds` rounds of alternating order (pool, cluster; cluster, pool; ...) so that a
+   drift in the machine's load falls on both: wall time of each and the ratio of the sums (target:
+   within 10 %), and whether the first pair's outputs are the same bytes, or the same Parquet table
+   contents where only the file bytes differ.
 3. On paper: 500 hours of recordings on 10 nodes of 16 cores, from the measured cost per recorded second,
    the overhead per task and the bytes written per recorded second, with the assumptions printed.
 
 Run: .venv/bin/python bench/dask_cluster.py [--trajectories 2] [--duration 20] [--scenarios plain tissue] [--items 200]
-(a smoke run: --trajectories 1 --duration 2 --scenarios plain --items 20 --target sync)
+[--rounds 1] (a smoke run: --trajectories 1 --duration 2 --scenarios plain --items 20 --target sync; a single
+item per stage runs inline under -j, so a campaign of one trajectory overstates the cluster's cost)
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "from dvrkds.cli import main; main()"]
-PER_ITEM_STAGES = 6  # ingest, sync, rectify, segment, features, labels
+PER_ITEM_STAGES = 7  # ingest, lag, sync, rectify, segment, features, labels
 
 
 def _noop(item):
@@ -98,6 +101,7 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=["plain", "tissue"])
     parser.add_argument("--items", type=int, default=200, help="no-op items for the overhead")
     parser.add_argument("--target", default="shards")
+    parser.add_argument("--rounds", type=int, default=1, help="pairs of timed runs, in alternating order")
     parser.add_argument("--keep", action="store_true", help="keep the workspaces")
     args = parser.parse_args()
 
@@ -110,42 +114,53 @@ def main() -> None:
 
     base = Path(tempfile.mkdtemp(prefix="dvrkds-bench-dask-"))
     try:
-        ws_pool, ws_cluster = base / "pool", base / "cluster"
-        ws_pool.mkdir()
+        fresh = base / "fresh"
+        fresh.mkdir()
         for f in ("stages.yaml", "params.yaml"):
-            shutil.copy(ROOT / f, ws_pool / f)
-        shutil.copytree(ROOT / "pipeline", ws_pool / "pipeline")
-        subprocess.run(CLI + ["simulate", "data/raw", "-n", str(args.trajectories), "--novel", "0", "--scenarios",
-                              *args.scenarios, "--duration", str(args.duration), "-j", "2", "--calib-out", "calib"],
-                       cwd=ws_pool, check=True, capture_output=True)
-        shutil.copytree(ws_pool, ws_cluster, symlinks=True)
+            shutil.copy(ROOT / f, fresh / f)
+        shutil.copytree(ROOT / "pipeline", fresh / "pipeline")
+        scenarios = [arg for name in args.scenarios for arg in ("--scenarios", name)]  # the option repeats
+        subprocess.run(CLI + ["simulate", "data/raw", "-n", str(args.trajectories), "--novel", "0", *scenarios,
+                              "--duration", str(args.duration), "-j", "2", "--calib-out", "calib"],
+                       cwd=fresh, check=True, capture_output=True)
         count = args.trajectories * len(args.scenarios)
         recorded_s = count * args.duration
-        pool_s = timed_run(ws_pool, args.target, [])
-        cluster_s = timed_run(ws_cluster, args.target, ["--scheduler", "local:2"])
+        times: dict[str, list[float]] = {"pool": [], "cluster": []}
+        for k in range(args.rounds):
+            for kind in ("pool", "cluster")[:: 1 if k % 2 == 0 else -1]:
+                ws = base / f"{kind}{k}"
+                shutil.copytree(fresh, ws, symlinks=True)
+                times[kind].append(timed_run(ws, args.target, ["--scheduler", "local:2"] if kind == "cluster" else []))
+        ws_pool, ws_cluster = base / "pool0", base / "cluster0"
         same, table_same, differ = compare(ws_pool, ws_cluster)
-        written = sum(p.stat().st_size for p in (ws_pool / "data").rglob("*") if p.is_file() and "raw" not in p.parts)
-        print(f"campaign: {count} trajectories x {args.duration:g} s, dvrkds run {args.target}")
-        print(f"{'wall time, -j 2 (s)':<58} {pool_s:10.1f}")
-        print(f"{'wall time, -j 2 --scheduler local:2 (s)':<58} {cluster_s:10.1f}")
-        print(f"{'ratio cluster / pool (target <= 1.10)':<58} {cluster_s / pool_s:10.2f}")
+        sizes = [(p.stat().st_size, "raw" in p.parts) for p in (ws_pool / "data").rglob("*") if p.is_file()]
+        written, raw = sum(n for n, r in sizes if not r), sum(n for n, r in sizes if r)
+        pool_s, cluster_s = sum(times["pool"]) / args.rounds, sum(times["cluster"]) / args.rounds
+        print(f"campaign: {count} trajectories x {args.duration:g} s, dvrkds run {args.target}, {args.rounds} round(s)")
+        print(f"{'wall time, -j 2 (s, mean)':<58} {pool_s:10.1f}  " + " ".join(f"{t:.1f}" for t in times["pool"]))
+        print(f"{'wall time, -j 2 --scheduler local:2 (s, mean)':<58} {cluster_s:10.1f}  "
+              + " ".join(f"{t:.1f}" for t in times["cluster"]))
+        print(f"{'ratio cluster / pool (target <= 1.10)':<58} {cluster_s / pool_s:10.2f}  "
+              + " ".join(f"{c / p:.2f}" for p, c in zip(times["pool"], times["cluster"])))
         print(f"outputs: {same} files the same bytes, {table_same} Parquet files the same table contents only, "
               f"{len(differ)} different" + (f": {', '.join(differ[:10])}" if differ else ""))
 
         # -- on paper ----------------------------------------------------------------------------
         core_s = pool_s * 2 / recorded_s  # core-seconds per recorded second (both cores busy)
-        bytes_per_s = written / recorded_s
+        bytes_per_s, raw_per_s = written / recorded_s, raw / recorded_s
         hours, nodes, cores, node_bw, nfs_bw = 500, 10, 16, 1.0e9, 2.0e9
         total_s = hours * 3600
         tasks = total_s / 60 * PER_ITEM_STAGES  # 60 s trajectories
         compute = core_s * total_s / (nodes * cores)
-        io_s = bytes_per_s * total_s * 2 / min(nodes * node_bw, nfs_bw)  # each byte written once, read once
+        io_s = (bytes_per_s * 2 + raw_per_s) * total_s / min(nodes * node_bw, nfs_bw)
         sched = tasks * cluster_ms / 1000 / (nodes * cores)
         print("projection: 500 h of recordings on 10 nodes x 16 cores, assuming: 60 s trajectories; the per-item "
-              f"stages are {core_s:.2f} core-s per recorded s as measured here and scale linearly over cores; "
-              f"{bytes_per_s / 1e6:.1f} MB written per recorded s, each byte written once and read once, over NFS "
-              f"of {nfs_bw / 1e9:g} GB/s aggregate ({node_bw / 1e9:g} GB/s per node); the measured task overhead "
-              "spread over all cores; the aggregate stages (split, shards) not counted")
+              f"stages are {core_s:.2f} core-s per recorded s (2 x the -j 2 wall time here, start-ups and the aggregate "
+              "stages included, per recorded s) and scale linearly over cores; "
+              f"{raw_per_s / 1e6:.1f} MB of bags read and {bytes_per_s / 1e6:.1f} MB written per recorded s, each "
+              f"written byte read once more, over NFS of {nfs_bw / 1e9:g} GB/s aggregate ({node_bw / 1e9:g} GB/s per "
+              "node); the measured no-op task overhead spread over all cores; split and shards, which run on the "
+              "engine's machine, not projected")
         print(f"{'  compute (h)':<58} {compute / 3600:10.1f}")
         print(f"{'  I/O at the NFS bound (h)':<58} {io_s / 3600:10.1f}")
         print(f"{'  task overhead (h)':<58} {sched / 3600:10.2f}")

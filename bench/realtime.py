@@ -7,16 +7,25 @@ calibration scaled).
 Targets (issue 29): >= 30 Hz end to end at 640x480 (mean <= 33 ms); goal >= 60 Hz (mean <= 16.7 ms,
 p95 <= 25 ms); >= 25 Hz (mean <= 40 ms) at 1280x1024.
 
-    .venv/bin/python bench/realtime.py [--frames 60] [--threads 2]
+    .venv/bin/python bench/realtime.py [--frames 60] [--threads 1]
+
+Two cores: the Corrector runs the right image's chain and the observation's rendering in worker
+threads beside the left image's chain, so torch and OpenCV get one intra-op thread each
+(--threads). Each frame is also timed with a one-thread Corrector (parallel=False). On a shared
+machine, torch's OpenMP threads wait for each other whenever one is descheduled: at 2 intra-op
+threads and a load of 5 on 2 cores the tiny network's forward pass took 95 ms instead of 5.
+The load average is printed before and after.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -28,14 +37,18 @@ from dvrkds.camera.presets import stereo_calibration_from_physical
 from dvrkds.camera.ros_yaml import write_ros_stereo
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.corrector import Corrector
-from dvrkds.correction.frame import pair_batch, pair_features
+from dvrkds.correction.frame import PairFeatures, observed_pair, pair_batch, side_features
 from dvrkds.correction.model import CorrectionNet, ModelConfig
-from dvrkds.correction.training import network_references, observed_render, sides_of
+from dvrkds.correction.training import predict, sides_of
 from dvrkds.files import load_yaml
 from dvrkds.labels.observation import observed_pose
+from dvrkds.params import Section
 from dvrkds.sim.campaign import CampaignConfig, simulate_campaign
+from dvrkds.stages import features, segment
 
 ROOT = Path(__file__).resolve().parents[1]
+SIDES = ("left", "right")
+#: lines includes the mask's resizing to the model's size; render theta_obs: the observation from the joints and its rendering
 STEPS = ("decode", "rectify", "segment", "lines", "render theta_obs", "network")
 
 
@@ -81,99 +94,115 @@ def scaled_calibration(src: Path, dst: Path, width: int, height: int) -> Path:
     return dst
 
 
-def measure(corrector: Corrector, frames: list, joints: dict, n: int) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
-    """(end-to-end latency (n,), {step: (n,)}, network alone (n,)) in seconds."""
+def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict, n: int) -> dict[str, Any]:
+    """Per frame, in seconds: `Corrector.step` end to end (wall, and the process's CPU time over
+    both threads) with `corrector` (parallel), then with `serial` (one thread) on the same frame, so
+    that both meet the same load; then the same frame step by step with the functions the
+    Corrector calls. {"end", "cpu", "serial", "serial_cpu", "net": (n,), "steps": {step: (n,)}}."""
     stamps = joints["psm"]["stamp_ns"].to_numpy()
     psm, jaw, ecm = (stack_column(joints[r], "position") for r in ("psm", "jaw", "ecm"))
-    for i in range(len(stamps)):
-        corrector.push_joints(int(stamps[i]), psm[i], jaw[i, 0], ecm[i])
+    for c in (corrector, serial):
+        for i in range(len(stamps)):
+            c.push_joints(int(stamps[i]), psm[i], jaw[i, 0], ecm[i])
     frames = [f for f in frames if stamps[0] <= f[0] <= stamps[-1]]
-    model, cfg = corrector.model, corrector.cfg
-    sides = sides_of(model)
-    end, steps, net = [], {s: [] for s in STEPS}, []
+    c, size = serial, serial.size
+    out: dict[str, Any] = {"end": [], "cpu": [], "serial": [], "serial_cpu": [], "steps": {s: [] for s in STEPS}, "net": []}
     with torch.no_grad():
         for k in range(n + 5):  # 5 warm-up frames
             stamp, lj, rj = frames[k % len(frames)]
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
             pose = corrector.step(lj, rj, stamp)
-            t1 = time.perf_counter()
-            # the same frame again, step by step (the same functions as Corrector.step)
+            t1, cpu1 = time.perf_counter(), time.process_time()
+            serial.step(lj, rj, stamp)
+            t2, cpu2 = time.perf_counter(), time.process_time()
+            # the same frame again, step by step
             a = time.perf_counter()
-            imgs = [cv2.imdecode(np.frombuffer(x, np.uint8), cv2.IMREAD_COLOR) for x in (lj, rj)]
+            imgs = [c._image(x, s) for x, s in zip((lj, rj), SIDES)]
             b = time.perf_counter()
-            rect = [cv2.remap(im, *corrector.maps[s], corrector.interp, borderMode=cv2.BORDER_CONSTANT) for im, s in zip(imgs, ("left", "right"))]
-            c = time.perf_counter()
-            masks = [corrector.segmenter.segment(im, s, 0) for im, s in zip(rect, ("left", "right"))]
+            rect = [cv2.remap(im, *c.maps[s], c.interp, borderMode=cv2.BORDER_CONSTANT) for im, s in zip(imgs, SIDES)]
+            cc = time.perf_counter()
+            masks = [c.segmenter.segment(im, s, 0) for im, s in zip(rect, SIDES)]
             d = time.perf_counter()
-            feats = pair_features(rect[0], rect[1], _Fixed(masks), corrector.hough)
+            feats = PairFeatures.of(*(side_features(im, s, _Fixed(masks), c.hough, 0, size) for im, s in zip(rect, SIDES)))
             e = time.perf_counter()
-            q = corrector.joints_at(stamp)
-            _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], corrector.registration)
-            kp = np.full((2, 6, 2), np.nan)
-            batch = pair_batch(feats, kp, np.zeros((2, 6)), theta_obs[0], corrector.camera, cfg.image_width, cfg.image_height)
-            obs = observed_render(batch, sides, 1.0)
+            q = c.joints_at(stamp)
+            _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], c.registration)
+            obs = observed_pair(theta_obs[0], c.camera, *size, sides_of(c.model))
             f = time.perf_counter()
-            kps, lns = network_references(batch, obs, len(sides))  # the rest of training.predict
-            fc = batch.features_camera
-            model(batch.masks[:, :len(sides)], obs.silhouettes, kps, obs.keypoints, lns, obs.lines, batch.theta_obs, (fc.width, fc.height))
+            batch = pair_batch(feats, np.full((2, 6, 2), np.nan), np.zeros((2, 6)), theta_obs[0], c.camera, *size)
+            predict(c.model, batch, obs=obs)
             g = time.perf_counter()
             if k < 5 or pose is None:
                 continue
-            end.append(t1 - t0)
-            for s, dt in zip(STEPS, (b - a, c - b, d - c, e - d, f - e, g - f)):
-                steps[s].append(dt)
-            net.append(g - f)
-    return np.array(end), {s: np.array(v) for s, v in steps.items()}, np.array(net)
+            out["end"].append(t1 - t0)
+            out["cpu"].append(cpu1 - cpu0)
+            out["serial"].append(t2 - t1)
+            out["serial_cpu"].append(cpu2 - cpu1)
+            for s, dt in zip(STEPS, (b - a, cc - b, d - cc, e - d, f - e, g - f)):
+                out["steps"][s].append(dt)
+            out["net"].append(g - f)
+    return {k: ({s: np.array(x) for s, x in v.items()} if isinstance(v, dict) else np.array(v)) for k, v in out.items()}
 
 
 class _Fixed:
     """A segmenter that returns the masks already computed (to time the lines alone)."""
 
     def __init__(self, masks: list) -> None:
-        self.masks = dict(zip(("left", "right"), masks))
+        self.masks = dict(zip(SIDES, masks))
 
     def segment(self, image, side, pair_index=0):
         return self.masks[side]
 
 
-def report(label: str, end: np.ndarray, steps: dict[str, np.ndarray], net: np.ndarray, target_ms: float) -> None:
+def report(label: str, m: dict[str, Any], target_ms: float) -> None:
     ms = lambda x: (1e3 * float(np.mean(x)), 1e3 * float(np.percentile(x, 95)))  # noqa: E731
-    m, p = ms(end)
-    print(f"\n{label}: end to end mean {m:.1f} ms ({1e3 / m:.1f} Hz), p95 {p:.1f} ms; target mean <= {target_ms:.1f} ms: "
-          f"{'met' if m <= target_ms else 'NOT met'}")
-    total = sum(float(np.mean(v)) for v in steps.values())
-    for s, v in steps.items():
-        sm, sp = ms(v)
-        print(f"  {s:<17} mean {sm:6.2f} ms  p95 {sp:6.2f} ms  share {100 * float(np.mean(v)) / total:5.1f} %")
-    nm, np95 = ms(net)
-    print(f"  the network alone: {1e3 / nm:.0f} Hz (mean {nm:.2f} ms, p95 {np95:.2f} ms) against {1e3 / m:.1f} Hz end to end")
+    mean, p95 = ms(m["end"])
+    print(f"\n{label}: end to end mean {mean:.1f} ms ({1e3 / mean:.1f} Hz), p95 {p95:.1f} ms; target mean <= {target_ms:.1f} ms: "
+          f"{'met' if mean <= target_ms else 'NOT met'}")
+    cpu, sm, scpu = 1e3 * float(np.mean(m["cpu"])), ms(m["serial"])[0], 1e3 * float(np.mean(m["serial_cpu"]))
+    print(f"  CPU time per frame {cpu:.1f} ms (all threads); the same frames on one thread (parallel=False): mean "
+          f"{sm:.1f} ms ({1e3 / sm:.1f} Hz), CPU time {scpu:.1f} ms (its latency on an idle core)")
+    total = sum(float(np.mean(v)) for v in m["steps"].values())
+    print("  the steps one after another:")
+    for s, v in m["steps"].items():
+        a, b = ms(v)
+        print(f"  {s:<17} mean {a:6.2f} ms  p95 {b:6.2f} ms  share {100 * float(np.mean(v)) / total:5.1f} %")
+    nm, np95 = ms(m["net"])
+    print(f"  the network alone: {1e3 / nm:.0f} Hz (mean {nm:.2f} ms, p95 {np95:.2f} ms) against {1e3 / mean:.1f} Hz end to end")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=60, help="frames timed per resolution (after 5 warm-up frames)")
-    parser.add_argument("--threads", type=int, default=2, help="torch and OpenCV threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch and OpenCV intra-op threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
+    print("load average (1, 5, 15 min): " + ", ".join(f"{x:.1f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores")
     tmp = Path(tempfile.mkdtemp(prefix="dvrkds-realtime-"))
     try:
         bag, calib = recording(tmp)
         torch.manual_seed(0)
-        configured = dict(load_yaml(ROOT / "params.yaml")["train"]["model"], use_keypoints=False)
-        print(f"{args.threads} threads; {args.frames} frames; model {configured}")
+        params = load_yaml(ROOT / "params.yaml")
+        configured = dict(params["train"]["model"], use_keypoints=False)
+        seg, feat = segment.Settings.from_params(Section(params, "")), features.Settings.from_params(Section(params, ""))
+        pipeline = dict(segment=dict(backend=seg.backend, **seg.options("")), hough=feat.hough())  # as `dvrkds correct` does
+        print(f"{args.threads} intra-op thread(s); {args.frames} frames; model {configured}")
         # the model's input keeps the camera's aspect ratio: 96x72 for 4:3, 120x96 for 5:4 (timing needs no training)
         for label, size, target, model_size in (("640x480", None, 1e3 / 30, None), ("1280x1024", (1280, 1024), 40.0, (120, 96))):
             cfg = ModelConfig.from_dict(configured if model_size is None else
                                         dict(configured, image_width=model_size[0], image_height=model_size[1]))
             model_dir = save_model(CorrectionNet(cfg).eval(), tmp / f"model_{label}")
             cdir = calib if size is None else scaled_calibration(calib, tmp / "calib/hd", *size)
-            c = Corrector(model_dir, cdir)
+            c, one = (Corrector(model_dir, cdir, parallel=p, **pipeline) for p in (True, False))
             label = f"{label} (model input {cfg.image_width}x{cfg.image_height})"
             base = read_ros_stereo(calib)
             scale = None if size is None else (size[0] / base.width, size[1] / base.height)
             frames, joints = frames_of(bag, scale)
-            report(label, *measure(c, frames, joints, args.frames), target)
+            report(label, measure(c, one, frames, joints, args.frames), target)
+            c.close()
+            one.close()
+        print("load average (1, 5, 15 min): " + ", ".join(f"{x:.1f}" for x in os.getloadavg()))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -16,7 +16,7 @@ start_pool(INNER)  # forked before any threaded work (see dvrkds.vision.parallel
 def one(item):
     features_trajectory(item.input("data/interim/sync/{item}"), item.input("data/interim/segment/{item}"),
                         item.input("calib/{calibration}/left.yaml").parent, item.out(0),
-                        keypoint_files(item.vars, RAW, item.name), SETTINGS)
+                        keypoint_files(item.vars, RAW, item.name), SETTINGS, item.input("data/interim/labels/{item}"))
 
 
 ctx.map_items(one, jobs=OUTER)

@@ -12,7 +12,8 @@ start_pool(INNER)  # forked before any threaded work (see dvrkds.vision.parallel
 
 
 def one(item):
-    segment_trajectory(item.input("data/interim/rectify/{item}"), item.out(0), item.name, SETTINGS)
+    segment_trajectory(item.input("data/interim/rectify/{item}"), item.input("data/interim/labels/{item}"), item.out(0), item.name,
+                       SETTINGS)
 
 
 ctx.map_items(one, jobs=OUTER)

@@ -86,11 +86,25 @@ def evaluated(workspace):
     return frames, network(model, frames)
 
 
-def test_corrector_equals_the_evaluate_stages_prediction(workspace, evaluated):
+def _as_the_pipeline(ws: Path, folder: Path, **kw) -> Corrector:
+    """A Corrector with the workspace's segment and features settings, as `dvrkds correct` makes it."""
+    from dvrkds.files import load_yaml
+    from dvrkds.params import Section
+    from dvrkds.stages import features, segment
+
+    params = Section(load_yaml(ws / "params.yaml"), "")
+    seg = segment.Settings.from_params(params)
+    return Corrector(folder, ws / "calib/seen", segment=dict(backend=seg.backend, **seg.options(TRAJ)),
+                     hough=features.Settings.from_params(params).hough(), **kw)
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+def test_corrector_equals_the_evaluate_stages_prediction(workspace, evaluated, parallel):
     ws = workspace
     folder = ws / "data/models/tiny"
     frames, offline = evaluated
-    online = _replay(ws, Corrector(folder, ws / "calib/seen"), frames)
+    with _as_the_pipeline(ws, folder, parallel=parallel) as corrector:
+        online = _replay(ws, corrector, frames)
     assert len(online) == len(frames) >= 15
     moved = 0.0
     for k, stamp in enumerate(frames.stamp_ns):
@@ -208,3 +222,38 @@ def test_dvrkds_correct_bad_inputs_leave_no_out(workspace, tmp_path):
             text = yaml.safe_dump(d)
         (half / f).write_text(text)
     assert "left.yaml says" in _bad(ws, out, bag, "--model", "data/models/tiny_no_kp", "--calibration", "half")
+    # registration: suj takes T_ecm_psm from the trajectory's setup joints (ingest's suj.parquet): this one has none
+    suj = ws / "calib/sujset"
+    shutil.copytree(ws / "calib/seen", suj, dirs_exist_ok=True)
+    Registration.read(ws / "calib/seen/registration.yaml").write_suj(suj / "registration.yaml")
+    assert "has no setup-joint poses" in _bad(ws, out, "plain_000", "--model", "data/models/tiny_no_kp", "--calibration", "sujset")
+    assert "run `dvrkds run ingest`" in _bad(ws, out, bag, "--model", "data/models/tiny_no_kp", "--calibration", "sujset")
+
+
+def test_T_ecm_psm_override_and_suj_registration(workspace, tmp_path):
+    """A `registration: suj` set needs the recording's T_ecm_psm (one line without it); given, it
+    replaces the fixed one; and it moves the observation as the registration says."""
+    ws = workspace
+    folder = ws / "data/models/tiny_no_kp"
+    fixed = Registration.read(ws / "calib/seen/registration.yaml")
+    suj = tmp_path / "calib/suj"
+    shutil.copytree(ws / "calib/seen", suj)
+    fixed.write_suj(suj / "registration.yaml")
+    with pytest.raises(InputError, match=r"registration: suj; pass the recording's T_ecm_psm") as e:
+        Corrector(folder, suj)
+    assert "\n" not in str(e.value)
+    with pytest.raises(InputError, match=r"T_ecm_psm: need a \(4, 4\) rigid transform"):
+        Corrector(folder, suj, T_ecm_psm=np.eye(3))
+    moved = fixed.T_ecm_psm.copy()
+    moved[:3, 3] += (0.01, 0.0, 0.0)
+    psm, ecm = np.array([0.02, -0.003, 0.118, 0.8, 0.35, 0.1]), np.zeros(4)
+    img = np.zeros((480, 640, 3), np.uint8)
+    obs = {}
+    for name, c in (("suj", Corrector(folder, suj, T_ecm_psm=fixed.T_ecm_psm, parallel=False)),
+                    ("fixed", Corrector(folder, ws / "calib/seen", parallel=False)),
+                    ("moved", Corrector(folder, ws / "calib/seen", T_ecm_psm=moved, parallel=False))):
+        c.push_joints(0, psm, 0.3, ecm)
+        obs[name] = c.step(img, img, 0).theta_obs
+    np.testing.assert_allclose(obs["suj"], obs["fixed"], atol=1e-12)
+    # the PSM base 1 cm further along the ECM's x: the observed position moves by that distance
+    assert np.linalg.norm(obs["moved"][:3] - obs["fixed"][:3]) == pytest.approx(0.01, abs=1e-9)

@@ -69,10 +69,17 @@ def lagged(tmp_path_factory):
 
 
 def test_the_lag_stage_estimates_a_simulated_lag_and_sync_applies_it(lagged):
-    rec = lag_trajectory(lagged / "ingest", lagged / "calib", lagged / "lag", "t", stage_settings("lag"))
     truth = float(pq.read_schema(lagged / "raw" / "t" / "truth.parquet").metadata[b"video_lag_ms"])
     assert truth == 400.0
-    assert abs(rec["estimate_ms"] - 400.0) < 30 and not rec["low_confidence"] and rec["video_lag_ms"] == rec["estimate_ms"]
+    # without DeepLabCut files: mask centroids against the joints (which trail the motion by their backlash)
+    rec = lag_trajectory(lagged / "ingest", lagged / "calib", lagged / "lag_c", "t", stage_settings("lag"))
+    assert (rec["observed"], rec["reference"]) == ("centroids", "joints")
+    assert abs(rec["estimate_ms"] - 400.0) < 30 and not rec["low_confidence"]
+    # with them: the keypoints against the tracker
+    files = {s: lagged / "raw" / "t" / f"keypoints_{s}.csv" for s in ("left", "right")}
+    rec = lag_trajectory(lagged / "ingest", lagged / "calib", lagged / "lag", "t", stage_settings("lag"), files)
+    assert (rec["observed"], rec["reference"]) == ("keypoints", "tracker")
+    assert abs(rec["estimate_ms"] - 400.0) < 30 and not rec["low_confidence"] and rec["video_lag_ms"] == rec["estimate_ms"]  # 4 s (30 s: bench/lag.py)
     qc = sync_trajectory(lagged / "ingest", lagged / "lag", lagged / "sync", stage_settings("sync"))
     assert qc["lag_source"] == "auto" and qc["video_lag_ms"] == rec["video_lag_ms"]
     f = pq.read_table(lagged / "sync" / "frames.parquet").to_pandas()

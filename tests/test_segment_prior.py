@@ -9,6 +9,7 @@ import pytest
 from test_labels_common import stage_settings
 
 from dvrkds.errors import InputError
+from dvrkds.vision.prior import align_prior
 from dvrkds.vision.segmentation import make_segmenter, prompt_box
 
 H, W = 480, 640
@@ -75,6 +76,8 @@ def scene(kind, seed=0):
     if kind == "pale":
         for c, r in (((120, 120), 60), ((200, 380), 45), ((80, 300), 35)):
             cv2.circle(canvas, c, r, (165, 170, 212), -1, cv2.LINE_AA)
+    if kind == "pale_touch":  # pale tissue of saturation below sat_min, under the tool's shaft
+        cv2.circle(canvas, (520, 330), 90, (196, 199, 226), -1, cv2.LINE_AA)
     _draw_tool(canvas, truth, (W + 20, H - 60), (390, 230), 40)
     if kind == "second_tool":
         other = np.zeros((H, W), bool)
@@ -94,7 +97,7 @@ def seg():
     return make_segmenter("hsv", **stage_settings("segment").options("t"))
 
 
-@pytest.mark.parametrize("kind", ["tissue", "drape", "grey_drape", "specular", "thread", "pale"])
+@pytest.mark.parametrize("kind", ["tissue", "drape", "grey_drape", "specular", "thread", "pale", "pale_touch"])
 def test_colour_model_alone_on_real_failure_modes(seg, kind):
     """Without a prior: a white or grey drape (the saturation mask took 97 % of the image), specular
     highlights, a pale thread and pale tissue (IoU 0.41-0.72 with the saturation mask alone)."""
@@ -108,6 +111,31 @@ def test_prior_keeps_the_tracked_tool_only(seg, kind):
     (IoU 0.55 without the prior: both tools are grey)."""
     img, truth, prior = scene(kind)
     assert iou(seg.segment(img, "left", 0, prior=prior), truth) > 0.93
+
+
+def _moved(mask, dx, dy):
+    """A uint8 0/255 copy of a bool mask moved by (dx, dy) px, zeros where it uncovers the image."""
+    out = np.zeros((H, W), np.uint8)
+    src = mask[max(0, -dy):H - max(0, dy), max(0, -dx):W - max(0, dx)]
+    out[max(0, dy):max(0, dy) + src.shape[0], max(0, dx):max(0, dx) + src.shape[1]] = np.where(src, 255, 0)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["tissue", "drape", "second_tool"])
+@pytest.mark.parametrize("dx, dy", [(-80, 30), (60, -70)])
+def test_prior_off_by_a_real_hand_eye_error_still_gives_the_tool(seg, kind, dx, dy):
+    """A prior 85-90 px off the tool (a hand-eye error of 10 mm at 10 cm): it is moved onto the tool first."""
+    img, truth, _ = scene(kind)
+    assert iou(seg.segment(img, "left", 0, prior=_moved(truth, dx, dy)), truth) > 0.9
+
+
+def test_align_prior_is_not_won_by_a_blob_larger_than_the_tool():
+    """A drape-like blob filling the left half of the mask: a shift onto it would cover the prior too."""
+    _, truth, _ = scene("tissue")
+    mask = np.where(truth, 255, 0).astype(np.uint8)
+    mask[:, :W // 2] = 255
+    dx, dy = align_prior(mask, _moved(truth, -100, 40), 150, (12, 50))
+    assert abs(dx - 100) <= 4 and abs(dy + 40) <= 4
 
 
 def test_prior_shape_and_empty_prior(seg):

@@ -13,7 +13,8 @@ For a candidate lag L the reference is interpolated at t_i - L and an affine map
 the hand-eye error's offset and the difference between a mask's centroid and projected points) is fitted
 from it to each view's features by least squares; L's score is the share of the observed motion the fits
 explain (R^2). A coarse scan over the search range is refined on a 1 ms grid
-around its best lag and then to sub-millisecond by a parabola through the three best points. The
+around its best lag (every candidate fitted on the same frames); the estimate is the peak of a parabola
+fitted to those scores, re-centred once. The
 confidence compares the best fit with the best one farther than `exclusion_ms` from it (a second,
 similar peak: periodic motion, no motion, a wrong tool):
 
@@ -34,6 +35,8 @@ MIN_FRAMES = 30
 #: a candidate lag is scored only where the reference covers this share of a view's frames with a mask
 #: (a large lag on a short recording would leave a few frames that any motion fits)
 MIN_OVERLAP = 0.6
+#: the fine search spans this many coarse steps either side of the coarse best
+FINE_STEPS = 4
 
 
 @dataclass(frozen=True)
@@ -77,23 +80,34 @@ View = tuple[np.ndarray, np.ndarray]  # (N,) image stamps (ns), (N, D) observed 
 
 
 def lag_scores(views: list[View], grid_ns: np.ndarray, kinematic: np.ndarray, lags_ms: np.ndarray,
-               min_frames: int = MIN_FRAMES, min_overlap: float = MIN_OVERLAP) -> tuple[np.ndarray, np.ndarray]:
+               min_frames: int = MIN_FRAMES, min_overlap: float = MIN_OVERLAP,
+               common: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """R^2 and frames used per candidate lag.
 
     views: per camera, the image stamps (N,) and observed features (N, D) (each view its own affine fit);
     grid_ns: (G,) increasing stamps of the joints' clock; kinematic: (G, F) reference features there
     (NaN: none); lags_ms: (C,). Returns (C,) adjusted R^2 = 1 - sum SSR / sum SST over the views (NaN
     where a view has fewer than min_frames frames, or less than min_overlap of its frames with a mask,
-    overlapping the reference) and (C,) frame counts."""
+    overlapping the reference) and (C,) frame counts. common: every candidate is fitted on the same frames
+    (those every candidate can use), so that the scores of nearby lags differ by the lag alone, not by
+    frames entering or leaving (the fine search)."""
     r2 = np.full(len(lags_ms), np.nan)
     used = np.zeros(len(lags_ms), np.int64)
+    shared = []
+    for frame_ns, observed in views:
+        ok = np.isfinite(observed).all(1)
+        if common:
+            for lag in lags_ms:
+                pred, inside = _interp(grid_ns, kinematic, np.asarray(frame_ns, np.int64) - int(round(lag * 1e6)))
+                ok &= inside & np.isfinite(pred).all(1)
+        shared.append(ok)
     for c, lag in enumerate(lags_ms):
         ssr = sst = 0.0
         enough = True
-        for frame_ns, observed in views:
+        for (frame_ns, observed), ok in zip(views, shared):
             pred, inside = _interp(grid_ns, kinematic, np.asarray(frame_ns, np.int64) - int(round(lag * 1e6)))
             seen = np.isfinite(observed).all(1)
-            keep = seen & inside & np.isfinite(pred).all(1)
+            keep = ok & inside & np.isfinite(pred).all(1)
             used[c] += int(keep.sum())
             if keep.sum() < max(min_frames, min_overlap * seen.sum(), 3 * (kinematic.shape[1] + 1)):
                 enough = False
@@ -116,18 +130,25 @@ def estimate_lag(views: list[View], grid_ns: np.ndarray, kinematic: np.ndarray, 
     if not np.isfinite(r2).any():
         return LagEstimate(0.0, 0.0, float("nan"), float("nan"), 0, coarse, r2)
     best = int(np.nanargmax(r2))
-    fine = np.arange(coarse[best] - coarse_step_ms, coarse[best] + coarse_step_ms + 0.5, 1.0)
-    fr2, fused = lag_scores(views, grid_ns, kinematic, fine, min_frames)
-    k = int(np.nanargmax(fr2))
-    lag = float(fine[k])
-    if 0 < k < len(fine) - 1 and np.isfinite(fr2[k - 1:k + 2]).all():
-        a, b, c = fr2[k - 1], fr2[k], fr2[k + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            lag += float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+    # the fine search: every ms within FINE_STEPS coarse steps of the coarse best, on frames common to all
+    # of them; the lag is the peak of a parabola fitted to all those scores (a slow motion's peak is broad
+    # and bumpy: its centre is the estimate), re-centred once on that peak
+    lag = float(coarse[best])
+    half = FINE_STEPS * coarse_step_ms
+    fr2, fused, fine = np.full(1, np.nan), np.zeros(1, np.int64), np.array([lag])
+    for _ in range(2):
+        fine = np.arange(lag - half, lag + half + 0.5, 1.0)
+        fr2, fused = lag_scores(views, grid_ns, kinematic, fine, min_frames, common=True)
+        ok = np.isfinite(fr2)
+        if ok.sum() < 5:
+            break
+        a2, a1, _ = np.polyfit(fine[ok] - lag, fr2[ok], 2)
+        step = -a1 / (2 * a2) if a2 < 0 else float(fine[ok][np.argmax(fr2[ok])] - lag)
+        lag += float(np.clip(step, -half, half))
+    k = int(np.nanargmin(np.abs(fine - lag))) if np.isfinite(fr2).any() else 0
     far = np.abs(coarse - lag) > exclusion_ms
     r2_other = float(np.nanmax(r2[far])) if np.isfinite(r2[far]).any() else 0.0
-    r2_best = float(fr2[k])
+    r2_best = float(np.nanmax(fr2)) if np.isfinite(fr2).any() else float(r2[best])
     floor = max(r2_other, 0.0)
     conf = (r2_best - floor) / (1.0 - floor) if r2_best < 1 else 1.0
     return LagEstimate(lag, float(np.clip(conf, 0.0, 1.0)), r2_best, r2_other, int(fused[k]), coarse, r2)

@@ -210,6 +210,23 @@ def _keypoints(files: dict[str, Path], calib_dir: Path, counts: dict[str, int], 
     return out
 
 
+def _suj_base_to_base(root: Path, calib_dir: Path, record: dict, bag: Path) -> np.ndarray | None:
+    """With `registration: suj`, the recording's T_ecm_psm from its setup joints (ingest's
+    suj.parquet of a workspace trajectory); None for a fixed registration."""
+    from dvrkds.errors import InputError
+    from dvrkds.registration import read_registration_source
+    from dvrkds.stages.suj_table import resolve_registration
+
+    reg = calib_dir / "registration.yaml"
+    if not reg.is_file() or read_registration_source(reg) != "suj":
+        return None
+    ingest_dir = root / "data/interim/ingest" / record.get("trajectory", "")
+    if not record or not ingest_dir.is_dir():
+        raise InputError(f"{reg}: says registration: suj, and {bag}'s setup joints are read by ingest: add the bag "
+                         f"(dvrkds add), run `dvrkds run ingest`, then correct the trajectory by its name")
+    return resolve_registration(reg, ingest_dir).T_ecm_psm
+
+
 @app.command()
 def correct(
     recording: str = typer.Argument(..., help="A bag (any format `dvrkds add` takes) or a trajectory of the workspace."),
@@ -258,7 +275,8 @@ def correct(
     feat = features.Settings.from_params(params) if params else None
     corrector = Corrector(model if model.is_absolute() else root / model, calib_dir,
                           segment=None if seg is None else dict(backend=seg.backend, **seg.options(record.get("trajectory", ""))),
-                          hough=None if feat is None else feat.hough(), lag_ms=lag_ms)
+                          hough=None if feat is None else feat.hough(), lag_ms=lag_ms,
+                          T_ecm_psm=_suj_base_to_base(root, calib_dir, record, bag))
     files = {s: p for s, p in (("left", keypoints_left), ("right", keypoints_right)) if p is not None}
     if not files and record.get("keypoints"):
         files = features.keypoint_files(record, root / RAW_DIR, record["trajectory"])

@@ -11,8 +11,10 @@ that fed the same rectified images it gives the evaluate stage's prediction.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,17 +26,17 @@ import torch
 from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.frame import pair_batch, pair_features
-from dvrkds.correction.training import predict
+from dvrkds.correction.frame import PairFeatures, SideFeatures, observed_pair, pair_batch, side_features
+from dvrkds.correction.training import predict, sides_of
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
 from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
-from dvrkds.registration import Registration
+from dvrkds.registration import Registration, read_registration_source
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
-from dvrkds.vision.segmentation import make_segmenter
+from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
 
 #: params.yaml's defaults of segment (hsv) and features (Hough), for a Corrector used without a workspace
 HSV_DEFAULTS: dict[str, Any] = dict(sat_min=40, sat_max=120, open_px=5, close_px=5, min_area_px=300, edge_chroma=0.55, edge_px=5)
@@ -59,14 +61,41 @@ class CorrectedPose:
         return self.theta - self.theta_obs
 
 
+def _registration(path: Path, T_ecm_psm: np.ndarray | None) -> Registration:
+    """registration.yaml, its base-to-base transform replaced by T_ecm_psm (4, 4) when given."""
+    if read_registration_source(path) == "suj":
+        if T_ecm_psm is None:
+            raise InputError(f"{path}: says registration: suj; pass the recording's T_ecm_psm (Corrector(..., T_ecm_psm=...), "
+                             "from its setup joints: dvrkds.stages.suj_table.resolve_registration)")
+        return Registration.read_suj(path, _rigid(T_ecm_psm))
+    reg = Registration.read(path)
+    return reg if T_ecm_psm is None else dataclasses.replace(reg, T_ecm_psm=_rigid(T_ecm_psm))
+
+
+def _rigid(T) -> np.ndarray:
+    T = np.asarray(T, np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"T_ecm_psm: need a (4, 4) rigid transform, got shape {T.shape}")
+    if not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise InputError("T_ecm_psm: not a rigid transform (its rotation is not orthonormal or its last row is not 0 0 0 1)")
+    return T
+
+
 class Corrector:
     """See the module docstring. segment / hough: make_segmenter's and shaft_lines' keyword
     arguments (default: params.yaml's hsv back-end); lag_ms: the joints are read at the image
-    stamp minus this; max_gap_s: as sync.max_interpolation_gap_s."""
+    stamp minus this; max_gap_s: as sync.max_interpolation_gap_s; threads: torch's intra-op
+    threads (None: left as they are); parallel: the right image's chain (decode, rectify, segment,
+    shaft lines) runs in a worker thread beside the left one's (not with the sam2 back-end, whose
+    predictor holds per-image state), and the observation from the joints and its rendering in
+    another. `close()` (or a `with` block) stops the workers.
+    T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
+    says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`)."""
 
     def __init__(self, model_dir: Path | str, calib_dir: Path | str, segment: dict[str, Any] | None = None,
                  hough: dict[str, Any] | None = None, lag_ms: float = 0.0, max_gap_s: float = 0.05,
-                 interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None) -> None:
+                 interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None,
+                 parallel: bool = True, T_ecm_psm: np.ndarray | None = None) -> None:
         calib_dir = Path(calib_dir)
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
@@ -82,7 +111,7 @@ class Corrector:
             raise InputError(f"{Path(model_dir) / 'config.json'}: the model takes {self.cfg.image_width}x{self.cfg.image_height} "
                              f"images, {calib_dir}'s are {self.calib.width}x{self.calib.height} (another aspect ratio); "
                              "use a model trained on this camera")
-        self.registration = Registration.read(calib_dir / "registration.yaml")
+        self.registration = _registration(calib_dir / "registration.yaml", T_ecm_psm)
         self.tool = TOOLS[self.registration.tool]
         self.segmenter = make_segmenter("hsv", **HSV_DEFAULTS) if segment is None else make_segmenter(**segment)
         self.hough = dict(HOUGH_DEFAULTS if hough is None else hough)
@@ -93,8 +122,23 @@ class Corrector:
         self.maps = {s: self.calib.rectification_maps(s, cv2.CV_16SC2) for s in ("left", "right")}
         self.joints: deque = deque()  # (stamp_ns, psm (6,), jaw, ecm (4,))
         self.model_dir = Path(model_dir)
+        self.size = (self.cfg.image_width, self.cfg.image_height)
         if threads:
             torch.set_num_threads(threads)
+        parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
+        self.pool = ThreadPoolExecutor(2, thread_name_prefix="corrector") if parallel else None
+
+    def close(self) -> None:
+        """Stops the worker threads (`parallel`); the Corrector still works after, on one thread."""
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
+
+    def __enter__(self) -> "Corrector":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ---- joints ------------------------------------------------------------------------------
 
@@ -134,13 +178,31 @@ class Corrector:
                              f"{cam.width}x{cam.height}; use the calibration set of this camera")
         return img
 
+    def _rectified(self, data, side: str) -> np.ndarray:
+        m1, m2 = self.maps[side]
+        return cv2.remap(self._image(data, side), m1, m2, self.interp, borderMode=cv2.BORDER_CONSTANT)
+
     def rectify(self, left, right) -> tuple[np.ndarray, np.ndarray]:
         """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps."""
-        out = []
-        for side, data in (("left", left), ("right", right)):
-            m1, m2 = self.maps[side]
-            out.append(cv2.remap(self._image(data, side), m1, m2, self.interp, borderMode=cv2.BORDER_CONSTANT))
-        return out[0], out[1]
+        return self._rectified(left, "left"), self._rectified(right, "right")
+
+    def _side(self, data, side: str, rectified: bool) -> SideFeatures:
+        """One image's chain: (decode and rectify unless `rectified`,) segment, shaft lines, the mask
+        at the model's size."""
+        img = data if rectified else self._rectified(data, side)
+        return side_features(img, side, self.segmenter, self.hough, 0, self.size)
+
+    def features(self, left, right, rectified: bool = False) -> PairFeatures:
+        """Both images' chains (`_side`), the right one in the worker thread when `parallel`."""
+        if self.pool is None:
+            return PairFeatures.of(self._side(left, "left", rectified), self._side(right, "right", rectified))
+        right_f = self.pool.submit(self._side, right, "right", rectified)
+        try:
+            left_f = self._side(left, "left", rectified)
+        except BaseException:
+            wait([right_f])  # the worker is free again for the next frame; the left image's error first
+            raise
+        return PairFeatures.of(left_f, right_f.result())
 
     def _keypoints(self, keypoints) -> tuple[np.ndarray, np.ndarray]:
         K = len(KEYPOINT_NAMES)
@@ -161,27 +223,39 @@ class Corrector:
         """The corrected pose of one raw stereo pair (JPEG bytes or BGR arrays at the calibration's
         size); keypoints: rectified px (2, K, 2), or ((2, K, 2), confidences (2, K)); None when the
         joints at the stamp are unknown (no reading within max_gap_s)."""
-        t0 = time.perf_counter()
-        left_r, right_r = self.rectify(left, right)
-        return self.step_rectified(left_r, right_r, stamp_ns, keypoints, t0)
+        return self._step(left, right, stamp_ns, keypoints, rectified=False)
 
-    def step_rectified(self, left: np.ndarray, right: np.ndarray, stamp_ns: int, keypoints=None,
-                       started: float | None = None) -> CorrectedPose | None:
+    def step_rectified(self, left: np.ndarray, right: np.ndarray, stamp_ns: int, keypoints=None) -> CorrectedPose | None:
         """`step` from rectified BGR images (the offline path's rectified images)."""
-        t0 = time.perf_counter() if started is None else started
-        kp, conf = self._keypoints(keypoints)
+        return self._step(left, right, stamp_ns, keypoints, rectified=True)
+
+    def _observation(self, psm: np.ndarray, jaw: float, ecm: np.ndarray):
+        """theta_obs (10,), its rendering as the network's input, T_cam_rcm (4, 4): all from the joints."""
+        with torch.no_grad():
+            _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
+            obs = observed_pair(theta_obs[0], self.camera, *self.size, sides_of(self.model))
+            T_cam_rcm = T_cam_psm_rcm(torch.as_tensor(ecm[None], dtype=torch.float64), self.registration)[0]
+        return theta_obs[0], obs, T_cam_rcm
+
+    def _step(self, left, right, stamp_ns: int, keypoints, rectified: bool) -> CorrectedPose | None:
+        t0 = time.perf_counter()
         joints = self.joints_at(stamp_ns)
         if joints is None:
             return None
-        psm, jaw, ecm = joints
-        _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
-        feats = pair_features(left, right, self.segmenter, self.hough)
-        batch = pair_batch(feats, kp, conf, theta_obs[0], self.camera, self.cfg.image_width, self.cfg.image_height)
+        observation = None if self.pool is None else self.pool.submit(self._observation, *joints)
+        try:
+            feats = self.features(left, right, rectified)  # a bad image's error first
+            kp, conf = self._keypoints(keypoints)
+        except BaseException:
+            if observation is not None:
+                wait([observation])
+            raise
+        theta_obs, obs, T_cam_rcm = self._observation(*joints) if observation is None else observation.result()
+        batch = pair_batch(feats, kp, conf, theta_obs, self.camera, *self.size)
         with torch.no_grad():
-            theta = predict(self.model, batch).double()
-        T_cam_eef = theta_to_eef(theta, self.tool)[0]
-        T_cam_rcm = T_cam_psm_rcm(torch.as_tensor(ecm[None], dtype=torch.float64), self.registration)[0]
-        T_rcm_eef = invert_transform(T_cam_rcm) @ T_cam_eef
+            theta = predict(self.model, batch, obs=obs).double()
+            T_cam_eef = theta_to_eef(theta, self.tool)[0]
+            T_rcm_eef = invert_transform(T_cam_rcm) @ T_cam_eef
         th = theta[0].numpy()
-        return CorrectedPose(int(stamp_ns), T_cam_eef.numpy(), T_rcm_eef.numpy(), float(th[9]), th, theta_obs[0],
+        return CorrectedPose(int(stamp_ns), T_cam_eef.numpy(), T_rcm_eef.numpy(), float(th[9]), th, theta_obs,
                              time.perf_counter() - t0)

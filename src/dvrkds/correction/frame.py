@@ -4,6 +4,7 @@ area-resized to the model's size, and the model's FrameBatch of the references a
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,7 +13,8 @@ import numpy as np
 import torch
 
 from dvrkds.camera.model import StereoCamera
-from dvrkds.correction.training import FrameBatch
+from dvrkds.correction.training import FrameBatch, observed_render
+from dvrkds.render.tool_render import ToolRender
 from dvrkds.vision.lines import shaft_lines
 
 SIDES = ("left", "right")
@@ -24,25 +26,50 @@ def resize_mask(mask: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 @dataclass
+class SideFeatures:
+    """The features of one rectified image."""
+
+    mask: np.ndarray  # (H, W) uint8 0/255
+    lines: np.ndarray  # (2, 2) (theta, rho) of the two shaft edges, NaN when not valid
+    valid: bool
+    small: np.ndarray | None = None  # (height, width) the mask at the model's size, when asked for
+
+
+@dataclass
 class PairFeatures:
     """The features of one rectified stereo pair, at full resolution."""
 
     masks: np.ndarray  # (2, H, W) uint8 0/255 (left, right)
     lines: np.ndarray  # (2, 2, 2) (theta, rho) of two edges per side, NaN when not valid
     lines_valid: np.ndarray  # (2,) bool
+    small: np.ndarray | None = None  # (2, height, width) the masks at the model's size, when computed
+
+    @classmethod
+    def of(cls, left: SideFeatures, right: SideFeatures) -> "PairFeatures":
+        small = None if left.small is None or right.small is None else np.stack([left.small, right.small])
+        return cls(np.stack([left.mask, right.mask]), np.stack([left.lines, right.lines]), np.array([left.valid, right.valid]),
+                   small)
 
 
-def pair_features(left: np.ndarray, right: np.ndarray, segmenter: Any, hough: dict[str, Any], pair_index: int = 0) -> PairFeatures:
-    """Segment both rectified BGR images (H, W, 3) and find their shaft lines, as the segment and
-    features stages do (`segmenter.segment`, `shaft_lines(mask, **hough)`)."""
-    masks, lines, valid = [], [], []
-    for side, img in zip(SIDES, (left, right)):
-        m = segmenter.segment(img, side, int(pair_index))
-        r = shaft_lines(m, **hough)
-        masks.append(m)
-        lines.append(np.asarray(r.lines, np.float64).reshape(2, 2))
-        valid.append(bool(r.valid))
-    return PairFeatures(np.stack(masks), np.stack(lines), np.array(valid))
+def side_features(image: np.ndarray, side: str, segmenter: Any, hough: dict[str, Any], pair_index: int = 0,
+                  size: tuple[int, int] | None = None) -> SideFeatures:
+    """Segment one rectified BGR image (H, W, 3) and find its shaft lines, as the segment and
+    features stages do (`segmenter.segment`, `shaft_lines(mask, **hough)`); size: (width, height)
+    to area-resize the mask to as well (`resize_mask`)."""
+    m = segmenter.segment(image, side, int(pair_index))
+    r = shaft_lines(m, **hough)
+    small = None if size is None else resize_mask(m, *size)
+    return SideFeatures(m, np.asarray(r.lines, np.float64).reshape(2, 2), bool(r.valid), small)
+
+
+def pair_features(left: np.ndarray, right: np.ndarray, segmenter: Any, hough: dict[str, Any], pair_index: int = 0,
+                  pool: Executor | None = None, size: tuple[int, int] | None = None) -> PairFeatures:
+    """`side_features` of both rectified images; with `pool`, the right one in it while the left
+    one runs here (OpenCV releases the GIL, so the two overlap)."""
+    if pool is None:
+        return PairFeatures.of(*(side_features(img, s, segmenter, hough, pair_index, size) for s, img in zip(SIDES, (left, right))))
+    right_f = pool.submit(side_features, right, "right", segmenter, hough, pair_index, size)
+    return PairFeatures.of(side_features(left, "left", segmenter, hough, pair_index, size), right_f.result())
 
 
 def frame_batch(masks: np.ndarray, keypoints: np.ndarray, keypoint_conf: np.ndarray, lines: np.ndarray,
@@ -67,10 +94,22 @@ def frame_batch(masks: np.ndarray, keypoints: np.ndarray, keypoint_conf: np.ndar
     )
 
 
+def observed_pair(theta_obs: np.ndarray, camera: StereoCamera, width: int, height: int, sides: tuple[str, ...],
+                  sigma: float = 1.0) -> ToolRender:
+    """theta_obs (10,) of one pair rendered as the network's input: `training.observed_render` of its
+    `pair_batch`, which reads only theta_obs and the cameras (so it needs no image features)."""
+    none = torch.empty(0)
+    batch = FrameBatch(masks=none, keypoints=none, lines=none, theta_obs=torch.as_tensor(np.asarray(theta_obs, np.float32)[None]),
+                       camera=camera.resized(width, height), feature_camera=camera)
+    return observed_render(batch, sides, sigma)
+
+
 def pair_batch(features: PairFeatures, keypoints: np.ndarray, keypoint_conf: np.ndarray, theta_obs: np.ndarray,
                camera: StereoCamera, width: int, height: int) -> FrameBatch:
     """The FrameBatch of one pair (B = 1): keypoints (2, K, 2) rectified px (NaN: none),
     keypoint_conf (2, K), theta_obs (10,)."""
-    masks = np.stack([resize_mask(m, width, height) for m in features.masks])[None]
-    return frame_batch(masks, np.asarray(keypoints)[None], np.asarray(keypoint_conf)[None], features.lines[None],
+    small = features.small
+    if small is None or small.shape[1:] != (height, width):
+        small = np.stack([resize_mask(m, width, height) for m in features.masks])
+    return frame_batch(small[None], np.asarray(keypoints)[None], np.asarray(keypoint_conf)[None], features.lines[None],
                        features.lines_valid[None], np.asarray(theta_obs)[None], camera, width, height)

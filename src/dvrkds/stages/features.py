@@ -45,12 +45,15 @@ class Settings:
     canny_high: float
     hough_threshold: int
     min_likelihood: float
+    prior: bool  # the lines of theta_obs's projected shaft guide the search (labels' theta_obs)
+    prior_offset_px: float
 
     @classmethod
     def from_params(cls, params: Section) -> "Settings":
         p = params.section("features")
         out = cls(canny_low=p.number("canny_low", minimum=0), canny_high=p.number("canny_high", minimum=0),
-                  hough_threshold=p.integer("hough_threshold", minimum=1), min_likelihood=p.number("min_likelihood", minimum=0))
+                  hough_threshold=p.integer("hough_threshold", minimum=1), min_likelihood=p.number("min_likelihood", minimum=0),
+                  prior=p.boolean("prior"), prior_offset_px=p.number("prior_offset_px", positive=True))
         if out.canny_low > out.canny_high:
             raise InputError(f"params.yaml: features.canny_low ({out.canny_low:g}) is above features.canny_high ({out.canny_high:g})")
         if out.min_likelihood > 1:
@@ -59,7 +62,32 @@ class Settings:
 
     def hough(self) -> dict[str, Any]:
         """shaft_lines' keyword arguments."""
-        return dict(canny_low=self.canny_low, canny_high=self.canny_high, hough_threshold=self.hough_threshold)
+        return dict(canny_low=self.canny_low, canny_high=self.canny_high, hough_threshold=self.hough_threshold,
+                    prior_offset_px=self.prior_offset_px)
+
+
+def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:
+    """{pair: (2, 2, 2) (left, right) x two edges x (theta, rho)} of the shaft of each valid theta_obs
+    (labels.parquet; the tool of labels' qc.json), projected in `camera` (a StereoCamera)."""
+    import torch
+
+    from dvrkds.kinematics.parametrization import theta_to_frames
+    from dvrkds.kinematics.tables import TOOLS
+    from dvrkds.tool import shaft_lines as projected_lines
+
+    lab_path, qc_path = Path(labels_dir) / "labels.parquet", Path(labels_dir) / "qc.json"
+    for path in (lab_path, qc_path):
+        if not path.is_file():
+            raise InputError(f"{path} is missing; run the labels stage first (features.prior is true)")
+    lab = pq.read_table(lab_path, columns=["pair_index", "theta_obs", "obs_valid"])
+    ok = np.asarray(lab["obs_valid"].to_pylist(), bool)
+    if not ok.any():
+        return {}
+    pairs = np.asarray(lab["pair_index"].to_pylist())[ok]
+    theta = torch.as_tensor(np.asarray(lab["theta_obs"].to_pylist(), np.float64)[ok])
+    frames = theta_to_frames(theta, TOOLS[json.loads(qc_path.read_text()).get("tool", "large_needle_driver_400006")])
+    lines = torch.stack([projected_lines(frames, camera, s) for s in ("left", "right")], 1).numpy()
+    return {int(p): lines[i] for i, p in enumerate(pairs) if np.isfinite(lines[i]).all()}
 
 
 def keypoint_files(record: dict, raw: Path, trajectory: str) -> dict[str, Path]:
@@ -87,16 +115,18 @@ def _fsl(values: np.ndarray, width: int) -> pa.FixedSizeListArray:
 
 
 def _lines_group(task: tuple) -> list[tuple]:
-    """(masks.parquet, row group, Hough options) -> [(pair, left lines (4,), left valid, right lines, right valid)]."""
-    src, g, hough = task
+    """(masks.parquet, row group, Hough options, {pair: (2, 2, 2) expected lines (left, right)}) ->
+    [(pair, left lines (4,), left valid, right lines, right valid)]."""
+    src, g, hough, expected = task
     cv2.setNumThreads(1)
     t = pq.ParquetFile(src).read_row_group(g)
     out = []
     for p, a, b in zip(t["pair_index"].to_pylist(), t["mask_left"].to_pylist(), t["mask_right"].to_pylist()):
         row: list[Any] = [int(p)]
-        for data in (a, b):
+        for k, data in enumerate((a, b)):
             m = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
-            r = shaft_lines(m, **hough)
+            e = expected.get(int(p))
+            r = shaft_lines(m, **hough, expected=None if e is None else e[k])
             row += [r.lines.reshape(-1), r.valid]
         out.append(tuple(row))
     return out
@@ -129,10 +159,11 @@ def rectified_keypoints(dlc_path: Optional[Path], calib, side: str, frame_index:
 
 
 def features_trajectory(sync_dir: Path | str, segment_dir: Path | str, calib_dir: Path | str, out_dir: Path | str,
-                        keypoints: dict[str, Optional[Path]], settings: Settings) -> dict[str, Any]:
+                        keypoints: dict[str, Optional[Path]], settings: Settings,
+                        labels_dir: Path | str | None = None) -> dict[str, Any]:
     """Shaft lines and rectified keypoints of one trajectory (see the module docstring), lines in
     the frame pool of `dvrkds.vision.parallel` when one was started. keypoints: {side: DeepLabCut
-    file} for the sides that have one."""
+    file} for the sides that have one; labels_dir: the labels stage's folder (read when settings.prior)."""
     from dvrkds.camera import read_ros_stereo
     from dvrkds.tool import KEYPOINT_NAMES
 
@@ -144,8 +175,13 @@ def features_trajectory(sync_dir: Path | str, segment_dir: Path | str, calib_dir
            for s in ("left", "right")}
     src = Path(segment_dir) / "masks.parquet"
     hough = settings.hough()
+    expected: dict[int, np.ndarray] = {}
+    if settings.prior:
+        if labels_dir is None:
+            raise InputError("params.yaml: features.prior is true, which needs the labels stage's folder of the trajectory")
+        expected = expected_lines(Path(labels_dir), calib.to_stereo_camera())
     rows: list[tuple] = []
-    for chunk in map_chunks(_lines_group, [(str(src), g, hough) for g in range(pq.ParquetFile(src).num_row_groups)]):
+    for chunk in map_chunks(_lines_group, [(str(src), g, hough, expected) for g in range(pq.ParquetFile(src).num_row_groups)]):
         rows += chunk
     pairs = frames["pair_index"].to_numpy()
     by_pair = {r[0]: r for r in rows}
@@ -165,7 +201,7 @@ def features_trajectory(sync_dir: Path | str, segment_dir: Path | str, calib_dir
         "keypoint_conf_left": _fsl(kps["left"][1], 6), "keypoint_conf_right": _fsl(kps["right"][1], 6),
     })
     pq.write_table(table, out / "features.parquet", compression="zstd")
-    qc = {"pairs": n,
+    qc = {"pairs": n, "prior": settings.prior, "pairs_with_prior": len(expected),
           "lines_valid": {s: int(valid[s].sum()) for s in valid},
           "keypoints_flagged": {s: int((kps[s][1] == 0).sum()) for s in kps},
           "keypoint_files": {s: (str(keypoints.get(s)) if keypoints.get(s) else None) for s in ("left", "right")}}

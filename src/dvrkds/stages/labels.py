@@ -134,6 +134,7 @@ def make_labels(tracker_path: Path, frames_path: Path, tracker_yaml: Path | None
     })
     qc = {
         "frames": int(len(stamps)),
+        "tool": registration.tool,  # the instrument theta_obs is of (the segment stage renders it)
         "gt_valid": int(gt.valid.sum()),
         "tracker": bool(streams),
         "obs_valid": int(joints_valid.sum()),

@@ -1,11 +1,16 @@
 """Stage segment: tool masks of every rectified pair, by the back-end params.yaml names.
 
-`segment_trajectory(rectify_dir, out_dir, trajectory, settings)` writes out_dir/`masks.parquet`:
+`segment_trajectory(rectify_dir, labels_dir, out_dir, trajectory, settings)` writes out_dir/`masks.parquet`:
 pair_index int32 (rectify's, i.e. sync's index of the pair in the recording), mask_left,
 mask_right (binary: PNG of a single-channel 0/255 mask in rectified pixels), rows in rectify's
 order; plus `qc.json` (back-end, pairs, empty masks per side, mean tool area). The `files`
 back-end reads `<masks_dir>/<trajectory>/<side>/<pair_index:06d>.png` with that same pair_index.
 Back-ends: dvrkds.vision.segmentation.
+
+With `segment.prior` true, each image is segmented with the kinematic prior: the silhouette of the pair's
+observation theta_obs (labels.parquet; the tool of labels' qc.json) rasterised in the rectified camera of
+rectify's calib.json, undilated (the segmenter allows for the hand-eye error). A pair without a valid
+observation is segmented without one.
 """
 
 from __future__ import annotations
@@ -29,8 +34,8 @@ from dvrkds.vision.segmentation import BACKENDS, PNG_MASK, make_segmenter
 MASK_SCHEMA = pa.schema([("pair_index", pa.int32()), ("mask_left", pa.binary()), ("mask_right", pa.binary())])
 _SEGMENTERS: dict[str, Any] = {}  # per worker process, by back-end configuration
 HSV_KEYS = ("sat_min", "sat_max", "open_px", "close_px", "min_area_px", "edge_chroma", "edge_px", "grey_bg_border",
-            "grey_bg_contrast", "specular_v", "min_width_px", "comp_chroma_max", "prior_dilate_px", "prior_min_overlap",
-            "prior_bg_ratio")
+            "grey_bg_contrast", "specular_v", "min_width_px", "comp_chroma_max", "pixel_chroma_max", "prior_dilate_px",
+            "prior_max_shift_px", "prior_min_overlap", "prior_bg_ratio")
 
 
 @dataclass(frozen=True)
@@ -54,9 +59,12 @@ class Settings:
     specular_v: int
     min_width_px: int
     comp_chroma_max: float
+    pixel_chroma_max: float
     prior_dilate_px: int
+    prior_max_shift_px: float
     prior_min_overlap: float
     prior_bg_ratio: float
+    prior: bool  # segment with the rendered theta_obs silhouette (the stage's, not the segmenter's option)
 
     @classmethod
     def from_params(cls, params: Section) -> "Settings":
@@ -68,8 +76,10 @@ class Settings:
                   edge_px=p.integer("edge_px", minimum=0), grey_bg_border=p.number("grey_bg_border", minimum=0),
                   grey_bg_contrast=p.number("grey_bg_contrast", minimum=0), specular_v=p.integer("specular_v", minimum=0),
                   min_width_px=p.integer("min_width_px", minimum=0), comp_chroma_max=p.number("comp_chroma_max", minimum=0),
-                  prior_dilate_px=p.integer("prior_dilate_px", minimum=0),
-                  prior_min_overlap=p.number("prior_min_overlap", minimum=0), prior_bg_ratio=p.number("prior_bg_ratio", minimum=0))
+                  pixel_chroma_max=p.number("pixel_chroma_max", minimum=0), prior_dilate_px=p.integer("prior_dilate_px", minimum=0),
+                  prior_max_shift_px=p.number("prior_max_shift_px", minimum=0),
+                  prior_min_overlap=p.number("prior_min_overlap", minimum=0), prior_bg_ratio=p.number("prior_bg_ratio", minimum=0),
+                  prior=p.boolean("prior"))
         if not out.sat_min <= out.sat_max <= 255:
             raise InputError(f"params.yaml: segment.sat_min, sat_max: need 0 <= sat_min <= sat_max <= 255, got {out.sat_min}, {out.sat_max}")
         if out.backend == "files" and not out.masks_dir:
@@ -90,42 +100,95 @@ class Settings:
         return dict(trajectory=trajectory, sam2_checkpoint=self.sam2_checkpoint, masks_dir=self.masks_dir, **hsv)
 
 
+def _priors(camera: dict | None, thetas: dict[int, list[float]], tool: str, pairs: list[int]) -> dict[int, np.ndarray]:
+    """{pair: (2, H, W) uint8 silhouettes (left, right)} of the pairs with an observation."""
+    if camera is None:
+        return {}
+    import torch
+
+    from dvrkds.camera.model import StereoCamera
+    from dvrkds.kinematics.parametrization import theta_to_frames
+    from dvrkds.kinematics.tables import TOOLS
+    from dvrkds.render.tool_render import hard_masks
+
+    have = [p for p in pairs if p in thetas]
+    if not have:
+        return {}
+    frames = theta_to_frames(torch.as_tensor(np.array([thetas[p] for p in have], np.float64)), TOOLS[tool])
+    masks = hard_masks(frames, StereoCamera(**camera))
+    return dict(zip(have, masks))
+
+
 def _segment_group(task: tuple) -> list[tuple[int, bytes, bytes, int, int]]:
-    """(images.parquet, row group, back-end, options) -> [(pair, left PNG, right PNG, left area, right area)]."""
-    src, g, backend, options = task
+    """(images.parquet, row group, back-end, options, camera, {pair: theta_obs}, tool) -> [(pair, left PNG, right PNG,
+    left area, right area)]; camera None: no prior."""
+    src, g, backend, options, camera, thetas, tool = task
     cv2.setNumThreads(1)
     key = json.dumps([backend, options], sort_keys=True, default=str)
     if key not in _SEGMENTERS:
         _SEGMENTERS[key] = make_segmenter(backend, **options)
     seg = _SEGMENTERS[key]
     t = pq.ParquetFile(src).read_row_group(g)
+    pairs = [int(p) for p in t["pair_index"].to_pylist()]
+    priors = _priors(camera, thetas, tool, pairs)
     out = []
-    for p, a, b in zip(t["pair_index"].to_pylist(), t["image_left"].to_pylist(), t["image_right"].to_pylist()):
-        row: list[Any] = [int(p)]
+    for p, a, b in zip(pairs, t["image_left"].to_pylist(), t["image_right"].to_pylist()):
+        row: list[Any] = [p]
         areas = []
-        for side, data in (("left", a), ("right", b)):
+        for k, (side, data) in enumerate((("left", a), ("right", b))):
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise InputError(f"{src}: pair {p}: the {side} rectified image cannot be decoded; re-run rectify")
-            m = seg.segment(img, side, int(p))
+            prior = priors[p][k] if p in priors else None
+            m = seg.segment(img, side, p, prior=prior) if prior is not None else seg.segment(img, side, p)
             areas.append(int(cv2.countNonZero(m)))
             row.append(cv2.imencode(".png", m, PNG_MASK)[1].tobytes())
         out.append((*row, *areas))
     return out
 
 
-def segment_trajectory(rectify_dir: Path | str, out_dir: Path | str, trajectory: str, settings: Settings) -> dict[str, Any]:
+def _observations(rectify_dir: Path, labels_dir: Path) -> tuple[dict, dict[int, list[float]], str]:
+    """The prior's inputs: the rectified camera (StereoCamera's fields, from rectify's calib.json), the valid
+    observations {pair: theta_obs (10,)} and the tool (labels' qc.json)."""
+    cal_path, lab_path, qc_path = rectify_dir / "calib.json", labels_dir / "labels.parquet", labels_dir / "qc.json"
+    for path in (cal_path, lab_path, qc_path):
+        if not path.is_file():
+            raise InputError(f"{path} is missing; run the rectify and labels stages first (segment.prior is true)")
+    cal = json.loads(cal_path.read_text())
+    P = np.asarray(cal["P_left"], np.float64)
+    camera = {"width": int(cal["width"]), "height": int(cal["height"]), "fx": float(P[0, 0]), "fy": float(P[1, 1]),
+              "cx": float(P[0, 2]), "cy": float(P[1, 2]), "baseline": float(cal["baseline_m"])}
+    lab = pq.read_table(lab_path, columns=["pair_index", "theta_obs", "obs_valid"])
+    thetas = {int(p): list(th) for p, th, ok in zip(lab["pair_index"].to_pylist(), lab["theta_obs"].to_pylist(),
+                                                     lab["obs_valid"].to_pylist()) if ok}
+    return camera, thetas, str(json.loads(qc_path.read_text()).get("tool", "large_needle_driver_400006"))
+
+
+def segment_trajectory(rectify_dir: Path | str, labels_dir: Path | str | None, out_dir: Path | str, trajectory: str,
+                       settings: Settings) -> dict[str, Any]:
     """Masks of every pair of one trajectory (see the module docstring), in the frame pool of
-    `dvrkds.vision.parallel` when one was started. Returns the QC record."""
+    `dvrkds.vision.parallel` when one was started. labels_dir: the labels stage's folder of the trajectory
+    (read when settings.prior). Returns the QC record."""
     src = Path(rectify_dir) / "images.parquet"
     out = Path(out_dir)
     backend, options = settings.backend, settings.options(trajectory)
     make_segmenter(backend, **options)  # fail early (and once) on a bad back-end configuration
+    camera, thetas, tool = None, {}, ""
+    if settings.prior:
+        if labels_dir is None:
+            raise InputError("params.yaml: segment.prior is true, which needs the labels stage's folder of the trajectory")
+        camera, thetas, tool = _observations(Path(rectify_dir), Path(labels_dir))
     out.mkdir(parents=True, exist_ok=True)
-    n_groups = pq.ParquetFile(src).num_row_groups
+    pf = pq.ParquetFile(src)
+    pair_col = pf.schema_arrow.get_field_index("pair_index")
+    tasks = []
+    for g in range(pf.num_row_groups):
+        st = pf.metadata.row_group(g).column(pair_col).statistics
+        lo, hi = (st.min, st.max) if st is not None and st.has_min_max else (-1, 1 << 40)
+        tasks.append((str(src), g, backend, options, camera, {p: th for p, th in thetas.items() if lo <= p <= hi}, tool))
     pairs, empty, area = 0, {"left": 0, "right": 0}, []
     with pq.ParquetWriter(out / "masks.parquet", MASK_SCHEMA, compression="none") as w:
-        for rows in map_chunks(_segment_group, [(str(src), g, backend, options) for g in range(n_groups)]):
+        for rows in map_chunks(_segment_group, tasks):
             cols = list(zip(*rows)) if rows else [[]] * 5
             w.write_table(pa.table([pa.array(c, f.type) for c, f in zip(cols[:3], MASK_SCHEMA)], schema=MASK_SCHEMA))
             pairs += len(rows)
@@ -133,7 +196,7 @@ def segment_trajectory(rectify_dir: Path | str, out_dir: Path | str, trajectory:
                 empty["left"] += r[3] == 0
                 empty["right"] += r[4] == 0
                 area += [r[3], r[4]]
-    qc = {"backend": backend, "pairs": pairs, "empty_masks": empty, "mean_area_px": float(np.mean(area)) if area else None}
+    qc = {"backend": backend, "prior": settings.prior, "pairs_with_prior": len(thetas), "pairs": pairs, "empty_masks": empty, "mean_area_px": float(np.mean(area)) if area else None}
     (out / "qc.json").write_text(json.dumps(qc, indent=1))
     return qc
 

@@ -44,6 +44,17 @@ def saturation_mask(hsv: np.ndarray, sat_min: int, sat_max: int) -> tuple[np.nda
     return mask, thr
 
 
+def chroma_cap(hsv: np.ndarray, mask: np.ndarray, chroma_max: float) -> np.ndarray:
+    """The (H, W) uint8 mask less its pixels of chroma (max - min of B, G, R = S * V / 255) above
+    `chroma_max` (0: off). Saturation alone takes pale tissue (S 35-45 at V 220: chroma 30-40)
+    with the tool, whose pixels stay below chroma 13 (a dark shaft's noisy saturation included);
+    the blended rim that this cuts off is grown back by `refine_edges`."""
+    if chroma_max <= 0:
+        return mask
+    chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
+    return cv2.bitwise_and(mask, cv2.compare(chroma, float(chroma_max), cv2.CMP_LE))
+
+
 def border_fraction(hsv: np.ndarray, mask: np.ndarray) -> float:
     """Share of the lit pixels (V >= 1) of the image's border band that the mask holds."""
     b = BORDER_PX

@@ -104,30 +104,30 @@ class _Prior:
         return False
 
 
-def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, size: tuple[int, int], dist: float, gap: float,
-                     border: float) -> np.ndarray | None:
+def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, on_border: np.ndarray, dist: float,
+                     gap: float) -> np.ndarray | None:
     """Edge points within `dist` of a line (`d`: their distances to it), the contiguous run of
-    them that reaches the image border, ordered from the border inwards."""
+    them that reaches the image border (`on_border`: per point, whether it lies on it), ordered
+    from the border inwards."""
     c, s = math.cos(theta), math.sin(theta)
-    near = pts[d < dist]
+    sel = d < dist
+    near = pts[sel]
     if len(near) < 2:
         return None
     t = -near[:, 0] * s + near[:, 1] * c  # position along the line
     order = np.argsort(t)
-    near, t = near[order], t[order]
+    near, t, edge = near[order], t[order], on_border[sel][order]
     breaks = np.flatnonzero(np.diff(t) > gap)
     starts = np.concatenate(([0], breaks + 1))
     ends = np.concatenate((breaks + 1, [len(t)]))
-    W, H = size
     ends -= 1  # last point of each run
-    on_border = [(near[i, 0] < border) | (near[i, 1] < border) | (near[i, 0] > W - 1 - border) | (near[i, 1] > H - 1 - border)
-                 for i in (starts, ends)]
-    length = np.where(on_border[0] | on_border[1], ends + 1 - starts, 0)
+    at_start, at_end = edge[starts], edge[ends]
+    length = np.where(at_start | at_end, ends + 1 - starts, 0)
     j = int(np.argmax(length))  # the longest run that touches the border (the first of equals)
     if length[j] == 0:
         return None
     run = near[starts[j]:ends[j] + 1]
-    return run if on_border[0][j] else run[::-1]  # from the border inwards
+    return run if at_start[j] else run[::-1]  # from the border inwards
 
 
 def _fit(points: np.ndarray) -> tuple[float, float]:
@@ -191,17 +191,27 @@ def _same_branch(theta: float, rho: float, ref_theta: float) -> tuple[float, flo
 CANNY_MARGIN = 2
 
 
-def _canny_near_mask(mask: np.ndarray, low: float, high: float) -> np.ndarray:
-    """cv2.Canny of the whole mask, computed on its bounding box (plus CANNY_MARGIN) only: the edges
-    of a binary mask lie on its boundary, and the rest of the image is blank."""
-    pts = cv2.findNonZero(mask)
-    if pts is None:
-        return np.zeros_like(mask)
-    x, y, w, h = cv2.boundingRect(pts)
+def _canny_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1): the mask's bounding box plus CANNY_MARGIN, the whole image when that box
+    is most of it; None for an empty mask."""
+    x, y, w, h = cv2.boundingRect(mask)  # of the non-zero pixels
+    if w == 0:
+        return None
     H, W = mask.shape
     m = CANNY_MARGIN
     x0, y0, x1, y1 = max(0, x - m), max(0, y - m), min(W, x + w + m), min(H, y + h + m)
-    if (x1 - x0) * (y1 - y0) > 0.8 * W * H:
+    return (0, 0, W, H) if (x1 - x0) * (y1 - y0) > 0.8 * W * H else (x0, y0, x1, y1)
+
+
+def _canny_near_mask(mask: np.ndarray, low: float, high: float,
+                     box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """cv2.Canny of the whole mask, computed on its bounding box (plus CANNY_MARGIN) only: the edges
+    of a binary mask lie on its boundary, and the rest of the image is blank. box: `_canny_box(mask)`."""
+    box = _canny_box(mask) if box is None else box
+    if box is None:
+        return np.zeros_like(mask)
+    x0, y0, x1, y1 = box
+    if (x1 - x0, y1 - y0) == (mask.shape[1], mask.shape[0]):
         return cv2.Canny(mask, low, high)
     edges = np.zeros_like(mask)
     edges[y0:y1, x0:x1] = cv2.Canny(np.ascontiguousarray(mask[y0:y1, x0:x1]), low, high)
@@ -210,7 +220,10 @@ def _canny_near_mask(mask: np.ndarray, low: float, high: float) -> np.ndarray:
 
 def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
-    edges = _canny_near_mask(mask, canny_low, canny_high)
+    box = _canny_box(mask)
+    if box is None:
+        return None
+    edges = _canny_near_mask(mask, canny_low, canny_high, box)
     found = cv2.HoughLines(edges, 1, math.pi / 180, max(1, int(round(hough_threshold * px.length))))
     if found is None:
         return None
@@ -218,10 +231,11 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     exits = _border_pixels(mask)
     if len(exits) == 0:
         return None  # the shaft always leaves the image; nothing does here
-    nz = cv2.findNonZero(edges)
+    x0, y0, x1, y1 = box
+    nz = cv2.findNonZero(np.ascontiguousarray(edges[y0:y1, x0:x1]))  # every edge pixel lies in the box
     if nz is None:
         return None
-    pts = nz.reshape(-1, 2).astype(np.float64)  # (x, y) in row-major order, as np.nonzero gives
+    pts = nz.reshape(-1, 2).astype(np.float64) + (x0, y0)  # (x, y) in row-major order, as np.nonzero gives
     found = found[:candidates, 0, :].astype(np.float64)
     # distinct lines only (HoughLines returns the same edge from neighbouring cells)
     near = (np.abs(found[:, None, 0] - found[None, :, 0]) < 3.0 * px.length) & (np.abs(found[:, None, 1] - found[None, :, 1]) < 0.03)
@@ -245,12 +259,15 @@ class _BorderRuns:
         self.bound = (self.dist < 2.5 * px.noise).sum(axis=0) if len(cand) else np.zeros(0, int)
         self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
         self._runs: dict[int, np.ndarray | None] = {}
+        W, H = size
+        b = 3.0 * px.noise  # within this of the frame: on the border
+        self.on_border = (pts[:, 0] < b) | (pts[:, 1] < b) | (pts[:, 0] > W - 1 - b) | (pts[:, 1] > H - 1 - b)
 
     def run(self, k: int) -> np.ndarray | None:
         if k not in self._runs:
             px = self.px
-            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.size, 2.5 * px.noise,
-                                             4.0 * px.length, 3.0 * px.noise)
+            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.on_border,
+                                             2.5 * px.noise, 4.0 * px.length)
         return self._runs[k]
 
 
@@ -290,14 +307,7 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
     span = pts[(along >= lo - 2 * px.length) & (along <= hi + 2 * px.length)]
     c1 = run1.mean(axis=0)
     best = None
-    tried: list[tuple[float, float]] = []
-    for rho, theta in found:
-        tb, rb = _same_branch(float(theta), float(rho), t1)
-        if abs(tb - t1) > max_angle:
-            continue
-        if any(abs(rb - r0) < 3.0 * px.length and abs(tb - t0) < 0.03 for r0, t0 in tried):
-            continue
-        tried.append((rb, tb))
+    for rho, theta, tb, rb in _distinct_near_parallel(found, t1, max_angle, 3.0 * px.length):
         if abs(_offset(c1, tb, rb) - _offset(c1, t1, r1)) < sep:
             continue
         th, rh, sel = float(theta), float(rho), None
@@ -331,18 +341,38 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
     return ShaftLines(lines[order], True, (counts[order[0]], counts[order[1]]))
 
 
+def _distinct_near_parallel(found: np.ndarray, t1: float, max_angle: float, rho_tol: float) -> list[tuple[float, ...]]:
+    """(rho, theta, theta', rho') of the Hough lines (L, 2) (rho, theta) within max_angle of t1
+    (theta', rho': on t1's branch, `_same_branch`), in order, less each that lies within rho_tol
+    and 0.03 rad of an earlier one kept."""
+    rho, theta = found[:, 0], found[:, 1]
+    up, down = theta - t1 > math.pi / 2, t1 - theta > math.pi / 2
+    tb = np.where(up, theta - math.pi, np.where(down, theta + math.pi, theta))
+    rb = np.where(up | down, -rho, rho)
+    idx = np.flatnonzero(np.abs(tb - t1) <= max_angle)
+    tb, rb = tb[idx], rb[idx]
+    near = (np.abs(rb[:, None] - rb[None, :]) < rho_tol) & (np.abs(tb[:, None] - tb[None, :]) < 0.03)
+    keep: list[int] = []
+    for i in range(len(idx)):
+        if not near[i, keep].any():
+            keep.append(i)
+    return [(float(rho[idx[i]]), float(theta[idx[i]]), float(tb[i]), float(rb[i])) for i in keep]
+
+
 def _offset(p: np.ndarray, theta: float, rho: float) -> float:
     return float(p[0] * math.cos(theta) + p[1] * math.sin(theta) - rho)
 
 
 def _border_pixels(mask: np.ndarray) -> np.ndarray:
-    """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image)."""
+    """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image): the
+    top row, the bottom row, the left column, the right column, each in increasing coordinate."""
     H, W = mask.shape
     out = []
-    for xs, ys in ((np.arange(W), np.zeros(W, int)), (np.arange(W), np.full(W, H - 1)),
-                   (np.zeros(H, int), np.arange(H)), (np.full(H, W - 1), np.arange(H))):
-        on = mask[ys, xs] > 0
-        out.append(np.stack((xs[on], ys[on]), axis=1))
+    for edge, fixed, horizontal in ((mask[0], 0, True), (mask[H - 1], H - 1, True), (mask[:, 0], 0, False),
+                                    (mask[:, W - 1], W - 1, False)):
+        at = np.flatnonzero(edge)
+        other = np.full(len(at), fixed)
+        out.append(np.stack((at, other) if horizontal else (other, at), axis=1))
     return np.concatenate(out).astype(np.float64)
 
 

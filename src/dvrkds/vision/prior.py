@@ -3,7 +3,9 @@ colour model found there and to drop what it found elsewhere.
 
 The caller renders the prior (the observed joints through the rectified camera: the tool's
 silhouette, occluders ignored) and passes it as a (H, W) uint8 mask; these functions never render.
-Its error is the hand-eye error in pixels: the tool lies within `dilate_px` of it.
+On a real rig it is off by the hand-eye error: mostly a shift of the silhouette (tens of px), plus
+a little rotation and scale. So the prior is first moved to where it best matches the colour mask
+(`align_prior`), then the tool lies within `dilate_px` of the moved prior.
 """
 
 from __future__ import annotations
@@ -17,6 +19,10 @@ from dvrkds.errors import InputError
 BINS = 16
 #: share of the background's pixels below which an (S, V) bin is not a background colour
 MIN_BG_SHARE = 0.005
+#: the prior is aligned at 1 / ALIGN_SCALE of the image's resolution
+ALIGN_SCALE = 4
+#: image width (px) at which `max_shift_px` is given; it scales with the width
+REF_WIDTH = 640
 
 
 def check_prior(prior: np.ndarray, image: np.ndarray) -> np.ndarray:
@@ -36,6 +42,41 @@ def prior_roi(prior: np.ndarray, pad: int) -> tuple[slice, slice] | None:
     x, y, w, h = cv2.boundingRect(pts)
     H, W = prior.shape
     return slice(max(0, y - pad), min(H, y + h + pad)), slice(max(0, x - pad), min(W, x + w + pad))
+
+
+def align_prior(mask: np.ndarray, prior: np.ndarray, max_shift_px: float, ring_px: tuple[float, float]) -> tuple[int, int]:
+    """The shift (dx, dy) px, each within `max_shift_px`, that best matches the prior to the colour
+    mask; both (H, W) uint8 0/255. The score of a shift is the share of the moved prior that the
+    mask covers minus the share of a ring around it (`ring_px`: from, to px off the prior's edge)
+    that the mask covers: the tool fills its silhouette and not the ring, while a blob larger than
+    the tool (a drape, the tissue) fills both and scores nothing. Computed at 1 / ALIGN_SCALE
+    resolution (so to ALIGN_SCALE px); (0, 0) when the prior is empty."""
+    f = ALIGN_SCALE
+    H, W = mask.shape
+    small = (max(1, W // f), max(1, H // f))
+    m = cv2.resize(mask, small, interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+    p = cv2.resize(prior, small, interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+    dist = cv2.distanceTransform(cv2.compare(p, 0.5, cv2.CMP_LT), cv2.DIST_L2, 3)
+    ring = ((dist > ring_px[0] / f) & (dist <= ring_px[1] / f)).astype(np.float32)
+    pts = cv2.findNonZero(cv2.compare(p + ring, 0, cv2.CMP_GT))
+    if pts is None or p.sum() == 0 or ring.sum() == 0:
+        return 0, 0
+    x, y, w, h = cv2.boundingRect(pts)
+    template = p[y:y + h, x:x + w] / p.sum() - ring[y:y + h, x:x + w] / ring.sum()
+    s = max(0, int(round(max_shift_px / f)))
+    padded = cv2.copyMakeBorder(m, s, s, s, s, cv2.BORDER_CONSTANT, value=0)[y:y + h + 2 * s, x:x + w + 2 * s]
+    _, _, _, (bx, by) = cv2.minMaxLoc(cv2.matchTemplate(padded, template, cv2.TM_CCORR))
+    return (bx - s) * f, (by - s) * f
+
+
+def shift_prior(prior: np.ndarray, dx: int, dy: int) -> np.ndarray:
+    """(H, W) uint8 prior moved by (dx, dy) px. Where it cut the image border (the shaft enters the
+    view) the border's row or column is repeated into the uncovered band: the shaft goes on there."""
+    if dx == 0 and dy == 0:
+        return prior
+    M = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(prior, M, (prior.shape[1], prior.shape[0]), flags=cv2.INTER_NEAREST,
+                          borderMode=cv2.BORDER_REPLICATE)
 
 
 def colour_veto(hsv: np.ndarray, candidate: np.ndarray, tool: np.ndarray, background: np.ndarray,
@@ -64,16 +105,25 @@ def colour_veto(hsv: np.ndarray, candidate: np.ndarray, tool: np.ndarray, backgr
     return cv2.bitwise_and(candidate, cv2.bitwise_not(veto))
 
 
-def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px: int, min_overlap: float,
-                bg_ratio: float, min_area: int, k_open: np.ndarray | None, k_close: np.ndarray | None) -> np.ndarray:
+def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px: int, max_shift_px: float,
+                min_overlap: float, bg_ratio: float, min_area: int, k_open: np.ndarray | None,
+                k_close: np.ndarray | None) -> np.ndarray:
     """The colour mask made consistent with the prior. hsv (H, W, 3), mask (H, W) uint8 0/255 (the
-    colour model's), prior (H, W) bool. Within the prior dilated by `dilate_px` (pixels farther from
-    the prior are not tool), the colour veto (`bg_ratio`, 0: off) drops background colours, then
-    the blobs (outer contours) that have less than `min_overlap` of their area inside the prior
-    itself (another instrument passing by), or fewer than `min_area` px, go; a closing with
-    `k_close` fills the veto's pinholes (`k_open`: see colour_veto). Returns (H, W) uint8 0/255; empty when the prior is."""
+    colour model's), prior (H, W) bool, the raw rendered silhouette. The prior is moved to the
+    colour evidence (`align_prior` within `max_shift_px` at REF_WIDTH px, scaled with the width;
+    ring: dilate_px / 2 to 2 dilate_px). Within the moved prior dilated by `dilate_px` (the rest
+    of its error: rotation, scale, the alignment's step), the colour veto (`bg_ratio`, 0: off)
+    drops background colours, then the blobs (outer contours) that have less than `min_overlap`
+    of their area inside the moved prior (another instrument passing by), or fewer than
+    `min_area` px, go; a closing with `k_close` fills the veto's pinholes (`k_open`: see
+    colour_veto). Returns (H, W) uint8 0/255; empty when the prior is."""
     out = np.zeros_like(mask)
     p8 = prior.astype(np.uint8) * 255
+    if cv2.countNonZero(p8) == 0:
+        return out
+    shift = max_shift_px * mask.shape[1] / REF_WIDTH
+    dx, dy = align_prior(mask, p8, shift, (0.5 * dilate_px, 2.0 * dilate_px))
+    p8 = shift_prior(p8, dx, dy)
     roi = prior_roi(p8, 2 * dilate_px + 16)
     if roi is None:
         return out
@@ -87,10 +137,10 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
         if changed and k_close is not None:
             cand = cv2.bitwise_and(cv2.morphologyEx(cand, cv2.MORPH_CLOSE, k_close), m)
     contours, _ = cv2.findContours(cand, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    drop = [c for c in contours if cv2.contourArea(c) < min_area or not _inside(c, cand, pr, min_overlap)]
-    if drop:
-        cv2.drawContours(cand, drop, -1, 0, thickness=cv2.FILLED)
-    out[roi] = cand
+    keep = [c for c in contours if cv2.contourArea(c) >= min_area and _inside(c, cand, pr, min_overlap)]
+    # filled: over a white drape the colour model finds the light metal's outline only
+    cand = cv2.drawContours(np.zeros_like(cand), keep, -1, 255, thickness=cv2.FILLED)
+    out[roi] = cv2.bitwise_and(cand, region)
     return out
 
 

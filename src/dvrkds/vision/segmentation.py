@@ -6,13 +6,15 @@ the observed pose rendered by the caller (occluders ignored); the tool lies with
 
 - `hsv` (default, no model): the instrument is grey (dark shaft, light metal), low in saturation.
   The colour model (dvrkds.vision.colour): pixels whose saturation is at most a per-image Otsu
-  threshold clamped to [`sat_min`, `sat_max`]; when that takes most of the image border, the
+  threshold clamped to [`sat_min`, `sat_max`] and whose chroma is at most `pixel_chroma_max`; when that takes most of the image border, the
   background is white or grey and the tool is the grey pixels that differ in brightness from it
   (`grey_bg_*`); an opening and a closing (elliptic kernels); components smaller than
   `min_area_px` go, and without a prior so do look-alikes measured on real frames: specular
   highlights (`specular_v`), suture thread (`min_width_px`) and pale tissue (`comp_chroma_max`);
   last the edges are grown to the 50 % chroma edge (`edge_chroma`, `edge_px`). With a prior
-  (dvrkds.vision.prior) only what lies within `prior_dilate_px` of it stays, minus the colours of
+  (dvrkds.vision.prior) it is first moved, by up to `prior_max_shift_px`, to where it best matches
+  the colour mask (the hand-eye error is mostly a shift); then only what lies within
+  `prior_dilate_px` of the moved prior stays, minus the colours of
   the background around it (per-image (S, V) models inside and outside the prior,
   `prior_bg_ratio`), in components that lie at least `prior_min_overlap` inside the prior itself:
   another instrument, a retractor or a grey object elsewhere is not taken for the tool.
@@ -32,8 +34,8 @@ import cv2
 import numpy as np
 
 from dvrkds.errors import InputError
-from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, disk, filter_components, grey_background, refine_edges,
-                                  saturation_mask)
+from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, chroma_cap, disk, filter_components, grey_background,
+                                  refine_edges, saturation_mask)
 from dvrkds.vision.prior import apply_prior, check_prior
 
 BACKENDS = ("hsv", "sam2", "files")
@@ -47,8 +49,9 @@ class HsvSegmenter:
 
     def __init__(self, sat_min: int = 40, sat_max: int = 120, open_px: int = 5, close_px: int = 5, min_area_px: int = 300,
                  edge_chroma: float = 0.55, edge_px: int = 5, *, grey_bg_border: float = 0.0, grey_bg_contrast: float = 0.0,
-                 specular_v: int = 0, min_width_px: int = 0, comp_chroma_max: float = 0.0, prior_dilate_px: int = 0,
-                 prior_min_overlap: float = 0.0, prior_bg_ratio: float = 0.0) -> None:
+                 specular_v: int = 0, min_width_px: int = 0, comp_chroma_max: float = 0.0, pixel_chroma_max: float = 0.0,
+                 prior_dilate_px: int = 0, prior_max_shift_px: float = 0.0, prior_min_overlap: float = 0.0,
+                 prior_bg_ratio: float = 0.0) -> None:
         if not 0 <= int(sat_min) <= int(sat_max) <= 255:
             raise InputError(f"params.yaml segment: need 0 <= sat_min <= sat_max <= 255, got {sat_min}, {sat_max}")
         self.sat_min, self.sat_max = int(sat_min), int(sat_max)
@@ -59,7 +62,8 @@ class HsvSegmenter:
         self.grey_bg = (float(grey_bg_border), float(grey_bg_contrast))
         self.specular_v, self.min_width, self.chroma_max = int(specular_v), int(min_width_px), float(comp_chroma_max)
         self.prior_dilate_px, self.prior_min_overlap = int(prior_dilate_px), float(prior_min_overlap)
-        self.prior_bg_ratio = float(prior_bg_ratio)
+        self.prior_bg_ratio, self.prior_max_shift_px = float(prior_bg_ratio), float(prior_max_shift_px)
+        self.pixel_chroma_max = float(pixel_chroma_max)
 
     def segment(self, image: np.ndarray, side: str = "left", pair_index: int = 0,
                 prior: Optional[np.ndarray] = None) -> np.ndarray:
@@ -68,6 +72,7 @@ class HsvSegmenter:
         p = None if prior is None else check_prior(prior, image)
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask, thr = saturation_mask(hsv, self.sat_min, self.sat_max)
+        mask = chroma_cap(hsv, mask, self.pixel_chroma_max)
         mask = grey_background(hsv, mask, *self.grey_bg, thr)
         if self.k_open is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.k_open)
@@ -80,8 +85,8 @@ class HsvSegmenter:
         if self.edge_chroma > 0 and self.k_edge is not None:
             mask = refine_edges(hsv, mask, self.edge_chroma, self.k_edge)
         if p is not None:
-            mask = apply_prior(hsv, mask, p, self.prior_dilate_px, self.prior_min_overlap, self.prior_bg_ratio,
-                               self.min_area, self.k_open, self.k_close)
+            mask = apply_prior(hsv, mask, p, self.prior_dilate_px, self.prior_max_shift_px, self.prior_min_overlap,
+                               self.prior_bg_ratio, self.min_area, self.k_open, self.k_close)
         return mask
 
     ROI_MARGIN = ROI_MARGIN
