@@ -15,6 +15,7 @@ lag:                    # the video's lag behind the joints, estimated per traje
   max_frames: 600       # images per camera used at most, spread evenly over the recording
   grid_hz: 50           # the reference's grid on the joints' clock (tracker poses or projected joints)
   min_confidence: 0.3   # below it, sync.lag auto keeps 0 ms (and warns)
+  max_spread_ms: 50     # ... and when the estimates of its two halves are farther apart than this (about 2x its error)
 sync:
   lag: auto             # the video lag applied (joints and tracker taken at stamp - lag): auto (the lag stage's estimate) | ms
   rate_hz: 30                   # pairs kept: the nearest to each point of a grid at this rate (within half a period)

@@ -9,8 +9,8 @@ p95 <= 25 ms); >= 25 Hz (mean <= 40 ms) at 1280x1024.
 
     .venv/bin/python bench/realtime.py [--frames 60] [--threads 1]
 
-Two cores: the Corrector runs the right image's chain and the observation's rendering in worker
-threads beside the left image's chain, so torch and OpenCV get one intra-op thread each
+Two cores: the Corrector runs the right image's chain in a worker thread beside the left image's
+chain, so torch and OpenCV get one intra-op thread each
 (--threads). Each frame is also timed with a one-thread Corrector (parallel=False). On a shared
 machine, torch's OpenMP threads wait for each other whenever one is descheduled: at 2 intra-op
 threads and a load of 5 on 2 cores the tiny network's forward pass took 95 ms instead of 5.
@@ -37,9 +37,9 @@ from dvrkds.camera.presets import stereo_calibration_from_physical
 from dvrkds.camera.ros_yaml import write_ros_stereo
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.corrector import Corrector
-from dvrkds.correction.frame import PairFeatures, observed_pair, pair_batch, side_features
+from dvrkds.correction.frame import PairFeatures, pair_batch, side_features
 from dvrkds.correction.model import CorrectionNet, ModelConfig
-from dvrkds.correction.training import predict, sides_of
+from dvrkds.correction.training import network_references, observed_render, sides_of
 from dvrkds.files import load_yaml
 from dvrkds.labels.observation import observed_pose
 from dvrkds.params import Section
@@ -106,6 +106,7 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             c.push_joints(int(stamps[i]), psm[i], jaw[i, 0], ecm[i])
     frames = [f for f in frames if stamps[0] <= f[0] <= stamps[-1]]
     c, size = serial, serial.size
+    sides = sides_of(c.model)
     out: dict[str, Any] = {"end": [], "cpu": [], "serial": [], "serial_cpu": [], "steps": {s: [] for s in STEPS}, "net": []}
     with torch.no_grad():
         for k in range(n + 5):  # 5 warm-up frames
@@ -127,10 +128,12 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             e = time.perf_counter()
             q = c.joints_at(stamp)
             _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], c.registration)
-            obs = observed_pair(theta_obs[0], c.camera, *size, sides_of(c.model))
-            f = time.perf_counter()
             batch = pair_batch(feats, np.full((2, 6, 2), np.nan), np.zeros((2, 6)), theta_obs[0], c.camera, *size)
-            predict(c.model, batch, obs=obs)
+            obs = observed_render(batch, sides, 1.0)
+            f = time.perf_counter()
+            kps, lns = network_references(batch, obs, len(sides))  # the rest of training.predict
+            fc = batch.features_camera
+            c.model(batch.masks[:, :len(sides)], obs.silhouettes, kps, obs.keypoints, lns, obs.lines, batch.theta_obs, (fc.width, fc.height))
             g = time.perf_counter()
             if k < 5 or pose is None:
                 continue

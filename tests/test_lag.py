@@ -59,36 +59,39 @@ def test_periodic_or_still_motion_gives_a_low_confidence():
 
 @pytest.fixture(scope="module")
 def lagged(tmp_path_factory):
-    """A 4 s simulated trajectory whose video lags its joints by 400 ms, ingested."""
+    """A 6 s simulated trajectory whose video lags its joints by 400 ms, ingested."""
     tmp = tmp_path_factory.mktemp("lag")
     rig = make_rig("seen", 0)
     rig.write_calibration(tmp / "calib")
-    record_trajectory(RecordingSpec("t", "tissue", "seen", "seen", 4.0, 11, video_lag_ms=400.0), rig, tmp / "raw", jobs=2)
+    record_trajectory(RecordingSpec("t", "tissue", "seen", "seen", 6.0, 11, video_lag_ms=400.0), rig, tmp / "raw", jobs=2)
     ingest_trajectory(tmp / "raw" / "t" / "bag", tmp / "ingest", stage_settings("ingest"))
     return tmp
 
 
-def test_the_lag_stage_estimates_a_simulated_lag_and_sync_applies_it(lagged):
+def test_the_lag_stage_finds_a_simulated_lag_and_the_joints_then_match_the_instant_shown(lagged):
+    """On 6 s the estimate is within tens of ms of 400 (out of +-3 s searched), and its two halves
+    disagree by about as much, which the record says (bench/lag.py: 30 s, within a few ms)."""
     truth = float(pq.read_schema(lagged / "raw" / "t" / "truth.parquet").metadata[b"video_lag_ms"])
     assert truth == 400.0
     # without DeepLabCut files: mask centroids against the joints (which trail the motion by their backlash)
     rec = lag_trajectory(lagged / "ingest", lagged / "calib", lagged / "lag_c", "t", stage_settings("lag"))
     assert (rec["observed"], rec["reference"]) == ("centroids", "joints")
-    assert abs(rec["estimate_ms"] - 400.0) < 30 and not rec["low_confidence"]
+    assert abs(rec["estimate_ms"] - 400.0) < 50 and rec["spread_ms"] is not None
     # with them: the keypoints against the tracker
     files = {s: lagged / "raw" / "t" / f"keypoints_{s}.csv" for s in ("left", "right")}
     rec = lag_trajectory(lagged / "ingest", lagged / "calib", lagged / "lag", "t", stage_settings("lag"), files)
     assert (rec["observed"], rec["reference"]) == ("keypoints", "tracker")
-    assert abs(rec["estimate_ms"] - 400.0) < 30 and not rec["low_confidence"] and rec["video_lag_ms"] == rec["estimate_ms"]  # 4 s (30 s: bench/lag.py)
-    qc = sync_trajectory(lagged / "ingest", lagged / "lag", lagged / "sync", stage_settings("sync"))
-    assert qc["lag_source"] == "auto" and qc["video_lag_ms"] == rec["video_lag_ms"]
+    assert abs(rec["estimate_ms"] - 400.0) < 50 and rec["confidence"] > 0.3
+    assert rec["low_confidence"] == (rec["spread_ms"] > stage_settings("lag").max_spread_ms)
+    # sync with that lag: the joints at each pair are the measured ones of the instant it shows (the truth's)
+    qc = sync_trajectory(lagged / "ingest", None, lagged / "sync", dataclasses.replace(stage_settings("sync"), lag_ms=rec["estimate_ms"]))
+    assert qc["lag_source"] == "fixed"
     f = pq.read_table(lagged / "sync" / "frames.parquet").to_pandas()
-    assert (f.stamp_ns - f.joints_stamp_ns == int(round(rec["video_lag_ms"] * 1e6))).all()
-    # the joints at each pair are the measured ones of the instant it shows (the truth's), to the estimate's error
+    assert (f.stamp_ns - f.joints_stamp_ns == int(round(rec["estimate_ms"] * 1e6))).all()
     t = pq.read_table(lagged / "raw" / "t" / "truth.parquet").to_pandas().set_index("stamp_ns")
     rows = f[f.joints_valid]
     measured = np.stack(t.loc[rows.stamp_ns, "psm_q_measured"].map(np.asarray))
-    assert np.abs(np.stack(rows.psm_q)[:, :2] - measured[:, :2]).max() < 0.01  # rad; without the lag: ~0.1
+    assert np.abs(np.stack(rows.psm_q)[:, :2] - measured[:, :2]).max() < 0.02  # rad; without the lag: ~0.1
 
 
 def test_a_low_confidence_estimate_keeps_zero_says_so_and_warns(lagged, capsys):

@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 MAIN = Path(__file__).resolve().parents[1]
-STAGES = ("ingest", "sync", "rectify", "segment", "features")
+STAGES = ("ingest", "lag", "sync", "rectify", "labels", "segment", "features")
 BIN = Path(sys.executable).parent
 ENV = dict(os.environ, PATH=f"{BIN}:{os.environ.get('PATH', '')}")
 GOOD = ("plain_000", "pegboard_000")
@@ -66,6 +66,8 @@ def run(campaign) -> tuple[Path, subprocess.CompletedProcess]:
     from dvrkds.camera import stereo_calibration_from_physical, write_ros_stereo
 
     write_ros_stereo(ws / "calib/big", stereo_calibration_from_physical(width=800, height=600))
+    for f in ("registration.yaml", "tracker.yaml"):  # a whole set, whose camera is another's
+        shutil.copy(ws / "calib" / good["calibration"] / f, ws / "calib/big" / f)
     kp = clone("badkp") / "keypoints_left.csv"
     kp.write_text(kp.read_text().replace("jaw_2_tip", "nose"))
     (raw / "manifest.yaml").write_text(yaml.safe_dump(man, sort_keys=False))
@@ -95,14 +97,14 @@ def test_bad_trajectories_fail_alone(run):
     ingest_log = _log(ws, "ingest")
     assert "FAILED ingest item ghost: missing dep data/raw/ghost/bag" in out  # the bag is the item's tracked dep
     assert "trunc" in ingest_log and "truncated or corrupt" in ingest_log
-    rect_log = _log(ws, "rectify") + out
-    assert (work / "sync/badcal").is_dir() and not (work / "rectify/badcal").exists()
-    assert "badcal" in rect_log and "nope" in rect_log
-    assert not (work / "rectify/bigcal").exists()
-    assert "bigcal" in rect_log and "640x480" in rect_log and "800x600" in rect_log
-    assert (work / "segment/badkp").is_dir() and not (work / "features/badkp").exists()
-    feat_log = _log(ws, "features")
-    assert "badkp" in feat_log and "unexpected: nose" in feat_log
+    # the lag stage is the first to read the calibration and the DeepLabCut files
+    lag_log = _log(ws, "lag") + out
+    assert (work / "ingest/badcal").is_dir() and not (work / "lag/badcal").exists()
+    assert "badcal" in lag_log and "nope" in lag_log
+    assert (work / "ingest/bigcal").is_dir() and not (work / "lag/bigcal").exists()
+    assert "bigcal" in lag_log and "640x480" in lag_log and "800x600" in lag_log
+    assert (work / "ingest/badkp").is_dir() and not (work / "lag/badkp").exists()
+    assert "badkp" in lag_log and "unexpected: nose" in lag_log
     # no temporaries left beside the outs
     for st in STAGES:
         assert not [p for p in (work / st).iterdir() if p.name.startswith(".")], st

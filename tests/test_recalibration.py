@@ -1,6 +1,7 @@
 """Recalibration end to end: editing calib/seen/left.yaml and running `dvrkds run` again re-runs
-rectify and everything downstream for the trajectories of that calibration set only, leaves
-ingest and sync alone, and gives a byte-identical split assignment."""
+the lag estimate, rectify and everything downstream for the trajectories of that calibration set only,
+leaves ingest alone, and gives a byte-identical split assignment. (The camera is an input of the lag
+estimate, so sync and labels follow it where the estimate moved.)"""
 
 from pathlib import Path
 
@@ -20,7 +21,7 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
     ws = campaign_workspace(tmp_path / "ws", raw, calib)
     run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
-    before = {s: _out_ids(ws, s) for s in ("ingest", "sync", "rectify", "segment", "features", "labels")}
+    before = {s: _out_ids(ws, s) for s in ("ingest", "lag", "sync", "rectify", "segment", "features", "labels")}
     split_before = (ws / "data" / "interim" / "split.yaml").read_bytes()
     seen = {r["trajectory"] for r in yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"] if r["calibration"] == "seen"}
     assert seen == {"plain_000", "tissue_000"}
@@ -35,9 +36,11 @@ def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstre
     assert "calib/seen/left.yaml" in status, status
     r = run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     after = {s: _out_ids(ws, s) for s in before}
-    for stage in ("ingest", "sync", "labels"):
-        assert after[stage] == before[stage], f"{stage} re-ran:\n{r.stdout}\n{r.stderr}"
-    for stage in ("rectify", "segment", "features"):
+    assert after["ingest"] == before["ingest"], f"ingest re-ran:\n{r.stdout}\n{r.stderr}"
+    for stage in ("sync", "labels"):  # the seen trajectories' only where the lag estimate moved
+        for name in set(before[stage]) - seen:
+            assert after[stage][name] == before[stage][name], f"{stage}/{name} (novel) re-ran"
+    for stage in ("lag", "rectify", "segment", "features"):
         for name in before[stage]:
             if name in seen:
                 assert after[stage][name] != before[stage][name], f"{stage}/{name} did not re-run"

@@ -82,7 +82,8 @@ def test_recalibration_leaves_split_alone(tmp_path):
     left = ws / "calib/seen/left.yaml"
     left.write_text(left.read_text().replace("camera_name:", "# recalibrated\ncamera_name:", 1))
     status = {ln.split()[0]: ln.split(None, 1)[1] for ln in run_dvrkds(ws, "status", "split", "labels").stdout.splitlines() if ln.strip()}
-    assert status["split"] == "up to date" and status["labels"] == "up to date"  # left.yaml is not theirs
+    assert status["split"] == "up to date"  # left.yaml is not split's (labels follow it through the lag estimate)
+    assert status["labels"].startswith("up to date, re-checked after")
     r = run_dvrkds(ws, "run", "split", "--force")
     assert r.returncode == 0, r.stdout + r.stderr
     assert yaml.safe_load((ws / "data/interim/split.yaml").read_text()) == before

@@ -160,3 +160,25 @@ def mask_centroid(mask: np.ndarray, min_area_px: int = 1) -> tuple[float, float]
     if len(xs) < max(1, min_area_px):
         return float("nan"), float("nan")
     return float(xs.mean()), float(ys.mean())
+
+
+def split_half_spread(views: list[View], grid_ns: np.ndarray, kinematic: np.ndarray, lag_ms: float,
+                      window_ms: float = 200.0, coarse_step_ms: float = 10.0) -> float:
+    """How far apart (ms) the lags estimated on the first and the second half of the recording are, each
+    searched within window_ms of lag_ms: a direct measure of the estimate's precision (a short or slow
+    recording gives halves that disagree). NaN when a half has too few frames."""
+    stamps = np.concatenate([np.asarray(t, np.int64) for t, _ in views])
+    middle = np.median(stamps)
+    halves = []
+    for first in (True, False):
+        part = []
+        for t, o in views:
+            t = np.asarray(t, np.int64)
+            keep = (t < middle) if first else (t >= middle)
+            part.append((t[keep], o[keep]))
+        est = estimate_lag(part, grid_ns, kinematic, (lag_ms - window_ms, lag_ms + window_ms), coarse_step_ms,
+                           exclusion_ms=window_ms / 2)
+        if not np.isfinite(est.r2):
+            return float("nan")
+        halves.append(est.lag_ms)
+    return abs(halves[0] - halves[1])

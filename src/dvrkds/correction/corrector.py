@@ -26,8 +26,8 @@ import torch
 from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.frame import PairFeatures, SideFeatures, observed_pair, pair_batch, side_features
-from dvrkds.correction.training import predict, sides_of
+from dvrkds.correction.frame import PairFeatures, SideFeatures, pair_batch, side_features
+from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
 from dvrkds.kinematics.parametrization import theta_to_eef
@@ -87,8 +87,8 @@ class Corrector:
     stamp minus this; max_gap_s: as sync.max_interpolation_gap_s; threads: torch's intra-op
     threads (None: left as they are); parallel: the right image's chain (decode, rectify, segment,
     shaft lines) runs in a worker thread beside the left one's (not with the sam2 back-end, whose
-    predictor holds per-image state), and the observation from the joints and its rendering in
-    another. `close()` (or a `with` block) stops the workers.
+    predictor holds per-image state; rendering theta_obs in a third thread gained nothing: its small
+    torch calls hold the GIL). `close()` (or a `with` block) stops the worker.
     T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
     says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`)."""
 
@@ -126,10 +126,10 @@ class Corrector:
         if threads:
             torch.set_num_threads(threads)
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
-        self.pool = ThreadPoolExecutor(2, thread_name_prefix="corrector") if parallel else None
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
 
     def close(self) -> None:
-        """Stops the worker threads (`parallel`); the Corrector still works after, on one thread."""
+        """Stops the worker thread (`parallel`); the Corrector still works after, on one thread."""
         if self.pool is not None:
             self.pool.shutdown()
             self.pool = None
@@ -229,33 +229,21 @@ class Corrector:
         """`step` from rectified BGR images (the offline path's rectified images)."""
         return self._step(left, right, stamp_ns, keypoints, rectified=True)
 
-    def _observation(self, psm: np.ndarray, jaw: float, ecm: np.ndarray):
-        """theta_obs (10,), its rendering as the network's input, T_cam_rcm (4, 4): all from the joints."""
-        with torch.no_grad():
-            _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
-            obs = observed_pair(theta_obs[0], self.camera, *self.size, sides_of(self.model))
-            T_cam_rcm = T_cam_psm_rcm(torch.as_tensor(ecm[None], dtype=torch.float64), self.registration)[0]
-        return theta_obs[0], obs, T_cam_rcm
-
     def _step(self, left, right, stamp_ns: int, keypoints, rectified: bool) -> CorrectedPose | None:
         t0 = time.perf_counter()
         joints = self.joints_at(stamp_ns)
         if joints is None:
             return None
-        observation = None if self.pool is None else self.pool.submit(self._observation, *joints)
-        try:
-            feats = self.features(left, right, rectified)  # a bad image's error first
-            kp, conf = self._keypoints(keypoints)
-        except BaseException:
-            if observation is not None:
-                wait([observation])
-            raise
-        theta_obs, obs, T_cam_rcm = self._observation(*joints) if observation is None else observation.result()
-        batch = pair_batch(feats, kp, conf, theta_obs, self.camera, *self.size)
+        feats = self.features(left, right, rectified)  # a bad image's error first
+        kp, conf = self._keypoints(keypoints)
+        psm, jaw, ecm = joints
+        _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
+        batch = pair_batch(feats, kp, conf, theta_obs[0], self.camera, *self.size)
         with torch.no_grad():
-            theta = predict(self.model, batch, obs=obs).double()
+            theta = predict(self.model, batch).double()
             T_cam_eef = theta_to_eef(theta, self.tool)[0]
+            T_cam_rcm = T_cam_psm_rcm(torch.as_tensor(ecm[None], dtype=torch.float64), self.registration)[0]
             T_rcm_eef = invert_transform(T_cam_rcm) @ T_cam_eef
         th = theta[0].numpy()
-        return CorrectedPose(int(stamp_ns), T_cam_eef.numpy(), T_rcm_eef.numpy(), float(th[9]), th, theta_obs,
+        return CorrectedPose(int(stamp_ns), T_cam_eef.numpy(), T_rcm_eef.numpy(), float(th[9]), th, theta_obs[0],
                              time.perf_counter() - t0)

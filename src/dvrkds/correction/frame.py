@@ -4,7 +4,6 @@ area-resized to the model's size, and the model's FrameBatch of the references a
 
 from __future__ import annotations
 
-from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,8 +12,7 @@ import numpy as np
 import torch
 
 from dvrkds.camera.model import StereoCamera
-from dvrkds.correction.training import FrameBatch, observed_render
-from dvrkds.render.tool_render import ToolRender
+from dvrkds.correction.training import FrameBatch
 from dvrkds.vision.lines import shaft_lines
 
 SIDES = ("left", "right")
@@ -63,13 +61,9 @@ def side_features(image: np.ndarray, side: str, segmenter: Any, hough: dict[str,
 
 
 def pair_features(left: np.ndarray, right: np.ndarray, segmenter: Any, hough: dict[str, Any], pair_index: int = 0,
-                  pool: Executor | None = None, size: tuple[int, int] | None = None) -> PairFeatures:
-    """`side_features` of both rectified images; with `pool`, the right one in it while the left
-    one runs here (OpenCV releases the GIL, so the two overlap)."""
-    if pool is None:
-        return PairFeatures.of(*(side_features(img, s, segmenter, hough, pair_index, size) for s, img in zip(SIDES, (left, right))))
-    right_f = pool.submit(side_features, right, "right", segmenter, hough, pair_index, size)
-    return PairFeatures.of(side_features(left, "left", segmenter, hough, pair_index, size), right_f.result())
+                  size: tuple[int, int] | None = None) -> PairFeatures:
+    """`side_features` of both rectified images (`Corrector.features` runs them in two threads)."""
+    return PairFeatures.of(*(side_features(img, s, segmenter, hough, pair_index, size) for s, img in zip(SIDES, (left, right))))
 
 
 def frame_batch(masks: np.ndarray, keypoints: np.ndarray, keypoint_conf: np.ndarray, lines: np.ndarray,
@@ -92,16 +86,6 @@ def frame_batch(masks: np.ndarray, keypoints: np.ndarray, keypoint_conf: np.ndar
         theta_true=None,
         feature_camera=camera,
     )
-
-
-def observed_pair(theta_obs: np.ndarray, camera: StereoCamera, width: int, height: int, sides: tuple[str, ...],
-                  sigma: float = 1.0) -> ToolRender:
-    """theta_obs (10,) of one pair rendered as the network's input: `training.observed_render` of its
-    `pair_batch`, which reads only theta_obs and the cameras (so it needs no image features)."""
-    none = torch.empty(0)
-    batch = FrameBatch(masks=none, keypoints=none, lines=none, theta_obs=torch.as_tensor(np.asarray(theta_obs, np.float32)[None]),
-                       camera=camera.resized(width, height), feature_camera=camera)
-    return observed_render(batch, sides, sigma)
 
 
 def pair_batch(features: PairFeatures, keypoints: np.ndarray, keypoint_conf: np.ndarray, theta_obs: np.ndarray,

@@ -85,12 +85,11 @@ def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> 
         return render_batch(batch.theta_obs, batch, sides, sigma)
 
 
-def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0, obs: ToolRender | None = None) -> torch.Tensor:
-    """(B, 10) theta_hat for a batch (the network's input rendering included, unless given as obs:
-    `observed_render(batch, sides_of(model), sigma)`)."""
+def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torch.Tensor:
+    """(B, 10) theta_hat for a batch (the network's input rendering included)."""
     sides = sides_of(model)
     C = len(sides)
-    obs = observed_render(batch, sides, sigma) if obs is None else obs
+    obs = observed_render(batch, sides, sigma)
     fc = batch.features_camera
     keypoints, lines = network_references(batch, obs, C)
     return model(batch.masks[:, :C], obs.silhouettes, keypoints, obs.keypoints, lines, obs.lines, batch.theta_obs,

@@ -8,8 +8,10 @@ them, and writes out_dir/`lag.json`:
 - `estimate_ms`, `confidence`, `r2`, `r2_other`, `frames` (observed frames the best fit used), `sampled`:
   dvrkds.video_lag.estimate_lag of the observed views against the reference (dvrkds.stages.lag_signals;
   `observed` keypoints | centroids, `reference` tracker | joints);
+- `spread_ms`: how far apart the estimates of the recording's two halves are (its precision);
 - `video_lag_ms`: what `sync.lag: auto` applies: the estimate, or 0 when its confidence is below
-  `lag.min_confidence` (then `low_confidence` is true and a warning names the trajectory);
+  `lag.min_confidence` or its spread over `lag.max_spread_ms` (then `low_confidence` is true and a
+  warning names the trajectory);
 - `search_ms`, `curve_ms`, `curve_r2`: the coarse scan, for a plot.
 
 Which signals: keypoints observed when DeepLabCut files exist (else mask centroids of up to
@@ -35,11 +37,12 @@ from dvrkds.errors import InputError
 from dvrkds.params import Section
 from dvrkds.stages.lag_signals import (TRACKER_KEYPOINTS, centroid_view, joint_reference, keypoint_view,
                                        tracker_reference)
+from dvrkds.stages.rectify import check_sizes, recorded_topics
 from dvrkds.stages.segment import HSV_KEYS
 from dvrkds.stages.segment import Settings as SegmentSettings
 from dvrkds.stages.suj_table import resolve_registration
 from dvrkds.tool import KEYPOINT_NAMES
-from dvrkds.video_lag import estimate_lag
+from dvrkds.video_lag import estimate_lag, split_half_spread
 from dvrkds.vision.segmentation import HsvSegmenter
 
 LAG_FILE = "lag.json"
@@ -58,6 +61,7 @@ class Settings:
     max_frames: int
     grid_hz: float
     min_confidence: float
+    max_spread_ms: float
     max_gap_s: float
     min_likelihood: float
     hsv: dict[str, Any]
@@ -72,7 +76,7 @@ class Settings:
         return cls(search_ms=(lo, hi), coarse_step_ms=p.number("coarse_step_ms", positive=True),
                    exclusion_ms=p.number("exclusion_ms", positive=True), max_frames=p.integer("max_frames", minimum=30),
                    grid_hz=p.number("grid_hz", positive=True), min_confidence=p.number("min_confidence", minimum=0),
-                   max_gap_s=params.section("sync").number("max_interpolation_gap_s", positive=True),
+                   max_spread_ms=p.number("max_spread_ms", positive=True), max_gap_s=params.section("sync").number("max_interpolation_gap_s", positive=True),
                    min_likelihood=params.section("features").number("min_likelihood", minimum=0),
                    hsv={k: getattr(seg, k) for k in HSV_KEYS})
 
@@ -83,7 +87,9 @@ def lag_trajectory(ingest_dir: Path | str, calib_dir: Path | str, out_dir: Path 
     DeepLabCut file} of the sides that have one. Returns the record."""
     ingest_dir, calib_dir, out = Path(ingest_dir), Path(calib_dir), Path(out_dir)
     cv2.setNumThreads(1)
-    camera = read_ros_stereo(calib_dir).to_stereo_camera()
+    calib = read_ros_stereo(calib_dir)
+    check_sizes(name, recorded_topics(ingest_dir), calib, calib_dir)  # the first stage to read the camera
+    camera = calib.to_stereo_camera()
     keypoints = {s: Path(f) for s, f in (keypoints or {}).items() if s in SIDES}
     reference = tracker_reference(ingest_dir / "tracker.parquet", calib_dir / "tracker.yaml", camera, settings.grid_hz,
                                   settings.max_gap_s) if keypoints else None
@@ -102,19 +108,24 @@ def lag_trajectory(ingest_dir: Path | str, calib_dir: Path | str, out_dir: Path 
         reference = joint_reference(ingest_dir / "joints.parquet", registration, camera, settings.grid_hz, settings.max_gap_s)
     grid, ref = reference
     est = estimate_lag([v[:2] for v in views], grid, ref, settings.search_ms, settings.coarse_step_ms, settings.exclusion_ms)
-    low = est.confidence < settings.min_confidence
+    spread = split_half_spread([v[:2] for v in views], grid, ref, est.lag_ms, settings.exclusion_ms, settings.coarse_step_ms)
+    low = est.confidence < settings.min_confidence or not spread <= settings.max_spread_ms
     rec = {
         "trajectory": name, "estimate_ms": round(est.lag_ms, 3), "confidence": round(est.confidence, 4),
         "video_lag_ms": 0.0 if low else round(est.lag_ms, 3), "low_confidence": bool(low),
-        "observed": observed, "reference": source,
+        "observed": observed, "reference": source, "spread_ms": None if not np.isfinite(spread) else round(spread, 3),
+        "max_spread_ms": settings.max_spread_ms,
         "min_confidence": settings.min_confidence, "r2": est.r2, "r2_other": est.r2_other, "frames": est.frames,
         "sampled": int(sum(len(v[0]) for v in views)), "images": int(sum(v[2] for v in views)), "search_ms": list(settings.search_ms),
         "curve_ms": [float(x) for x in est.curve_ms], "curve_r2": [None if not np.isfinite(x) else round(float(x), 5) for x in est.curve_r2],
     }
     if low:
-        print(f"warning: trajectory {name}: video lag estimate {est.lag_ms:.0f} ms has low confidence "
-              f"({est.confidence:.2f} < lag.min_confidence {settings.min_confidence:g}); sync.lag auto keeps 0 ms "
-              f"(set sync.lag to a number of ms to override)", file=sys.stderr, flush=True)
+        why = (f"confidence {est.confidence:.2f} < lag.min_confidence {settings.min_confidence:g}"
+               if est.confidence < settings.min_confidence else
+               f"its two halves disagree by {spread:.0f} ms > lag.max_spread_ms {settings.max_spread_ms:g}"
+               if np.isfinite(spread) else "a half of the recording has too few frames")
+        print(f"warning: trajectory {name}: the video lag estimate {est.lag_ms:.0f} ms is not reliable ({why}); "
+              f"sync.lag auto keeps 0 ms (set sync.lag to a number of ms to override)", file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / LAG_FILE).write_text(json.dumps(rec, indent=1))
     return rec
