@@ -101,3 +101,13 @@ def test_a_low_confidence_estimate_keeps_zero_says_so_and_warns(lagged, capsys):
     assert json.loads((lagged / "lag_low" / "lag.json").read_text())["low_confidence"] is True
     err = capsys.readouterr().err
     assert "warning: trajectory t" in err and "keeps 0 ms" in err
+
+
+def test_dvrkds_correct_takes_a_workspace_trajectorys_applied_lag(tmp_path):
+    from dvrkds.cli.correct import _applied_lag
+
+    qc = tmp_path / "data/interim/sync/t/qc.json"
+    qc.parent.mkdir(parents=True)
+    qc.write_text(json.dumps({"video_lag_ms": 412.5, "lag_source": "auto"}))
+    assert _applied_lag(tmp_path, {"trajectory": "t"}) == 412.5
+    assert _applied_lag(tmp_path, {"trajectory": "other"}) == 0.0 and _applied_lag(tmp_path, {}) == 0.0

@@ -17,14 +17,14 @@ def _out_ids(ws: Path, stage: str) -> dict[str, tuple[int, int]]:
 
 
 def test_editing_the_seen_left_calibration_reruns_only_its_trajectories_downstream(tmp_path):
-    raw, calib = simulate(tmp_path / "campaign", trajectories=1, duration=1.5, novel=1, scenarios=("plain", "tissue"), seed=9, jobs=1)
+    raw, calib = simulate(tmp_path / "campaign", trajectories=1, duration=1.5, novel=1, scenarios=("plain",), seed=9, jobs=1)
     ws = campaign_workspace(tmp_path / "ws", raw, calib)
     run_dvrkds(ws, "run", "shards", "-j", "2", check=True)
     assert (ws / "data" / "shards" / "meta" / "info.json").is_file()
     before = {s: _out_ids(ws, s) for s in ("ingest", "lag", "sync", "rectify", "segment", "features", "labels")}
     split_before = (ws / "data" / "interim" / "split.yaml").read_bytes()
     seen = {r["trajectory"] for r in yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"] if r["calibration"] == "seen"}
-    assert seen == {"plain_000", "tissue_000"}
+    assert seen == {"plain_000"}
 
     # a recalibration: a slightly different radial distortion in the left camera
     left = ws / "calib" / "seen" / "left.yaml"

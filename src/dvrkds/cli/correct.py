@@ -227,6 +227,16 @@ def _suj_base_to_base(root: Path, calib_dir: Path, record: dict, bag: Path) -> n
     return resolve_registration(reg, ingest_dir).T_ecm_psm
 
 
+def _applied_lag(root: Path, record: dict) -> float:
+    """The video lag sync applied to a workspace trajectory (its qc.json), 0 for a bare bag or before sync ran."""
+    import json
+
+    qc = root / "data/interim/sync" / str(record.get("trajectory", "")) / "qc.json"
+    if not record or not qc.is_file():
+        return 0.0
+    return float(json.loads(qc.read_text()).get("video_lag_ms") or 0.0)
+
+
 @app.command()
 def correct(
     recording: str = typer.Argument(..., help="A bag (any format `dvrkds add` takes) or a trajectory of the workspace."),
@@ -234,7 +244,8 @@ def correct(
     out: Path = typer.Option(..., "--out", help="The corrected bag folder to write (mcap)."),
     calibration: Optional[str] = typer.Option(None, "--calibration", help="The calibration set calib/<SET>/ (default: the trajectory's, or the only one)."),
     arm: Optional[str] = typer.Option(None, "--arm", help="The PSM (default: the trajectory's, or PSM1)."),
-    lag_ms: float = typer.Option(0.0, "--lag-ms", help="Read the joints this long before each image stamp."),
+    lag_ms: Optional[float] = typer.Option(None, "--lag-ms", help="Read the joints this long before each image stamp "
+                                                                  "(default: a workspace trajectory's applied video lag, else 0)."),
     keypoints_left: Optional[Path] = typer.Option(None, "--keypoints-left", help="DeepLabCut file of the left camera."),
     keypoints_right: Optional[Path] = typer.Option(None, "--keypoints-right", help="DeepLabCut file of the right camera."),
     with_inputs: bool = typer.Option(False, "--with-inputs", help="Copy the input messages into OUT too (ROS 2 recordings)."),
@@ -267,6 +278,8 @@ def correct(
         if len(sets) != 1:
             raise InputError(f"{bag}: give --calibration (calib/ holds {', '.join(sets) or 'no set'})")
         calib_name = sets[0]
+    if lag_ms is None:
+        lag_ms = _applied_lag(root, record)
     calib_dir = root / "calib" / calib_name
     if not calib_dir.is_dir():
         raise InputError(f"calib/{calib_name}: no such calibration set; give --calibration with one of calib/")

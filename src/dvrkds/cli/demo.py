@@ -53,6 +53,7 @@ def demo(
         if table.is_file():
             typer.echo(f"--- data/reports/{name}.md")
             typer.echo(table.read_text(encoding="utf-8"))
+    _demo_corrected_bag(root)
     typer.echo("3. The dataset against the hidden truth")
     from dvrkds.evaluation.dataset_quality import measure_dataset
 
@@ -61,6 +62,21 @@ def demo(
     typer.echo("4. The differentiable simulator")
     simulator_check(root / "data/reports/demo", iterations)
     typer.echo(f"done in {time.perf_counter() - t0:.0f} s; reports in {root / 'data/reports'}")
+
+
+def _demo_corrected_bag(root: Path) -> None:
+    """`dvrkds correct` on the first test trajectory: a corrected bag under data/reports/demo/, its summary."""
+    split = root / "data/interim/split.yaml"
+    if not split.is_file() or not (root / "data/models/finetuned").is_dir():
+        return
+    import yaml
+
+    tests = sorted(t for t, s in (yaml.safe_load(split.read_text()).get("trajectories") or {}).items() if s == "test")
+    if not tests:
+        return
+    out = root / "data/reports/demo" / f"{tests[0]}_corrected"
+    typer.echo(f"   dvrkds correct {tests[0]} --out {out.relative_to(root)}")
+    _dvrkds(["correct", tests[0], "--model", "data/models/finetuned", "--out", str(out)], root)
 
 
 def simulator_check(out: Path, iterations: int) -> None:

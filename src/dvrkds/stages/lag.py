@@ -32,18 +32,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from dvrkds.camera import read_ros_stereo
 from dvrkds.errors import InputError
 from dvrkds.params import Section
-from dvrkds.stages.lag_signals import (TRACKER_KEYPOINTS, centroid_view, joint_reference, keypoint_view,
-                                       tracker_reference)
-from dvrkds.stages.rectify import check_sizes, recorded_topics
 from dvrkds.stages.segment import HSV_KEYS
 from dvrkds.stages.segment import Settings as SegmentSettings
-from dvrkds.stages.suj_table import resolve_registration
-from dvrkds.tool import KEYPOINT_NAMES
-from dvrkds.video_lag import estimate_lag, split_half_spread
-from dvrkds.vision.segmentation import HsvSegmenter
 
 LAG_FILE = "lag.json"
 SIDES = ("left", "right")
@@ -85,6 +77,16 @@ def lag_trajectory(ingest_dir: Path | str, calib_dir: Path | str, out_dir: Path 
                    keypoints: dict[str, Path] | None = None) -> dict[str, Any]:
     """Estimate one trajectory's video lag and write lag.json (module docstring). keypoints: {side:
     DeepLabCut file} of the sides that have one. Returns the record."""
+    # here, not at the top: sync reads lag.json through this module and needs none of this (torch among it)
+    from dvrkds.camera import read_ros_stereo
+    from dvrkds.stages.lag_signals import (TRACKER_KEYPOINTS, centroid_view, joint_reference, keypoint_view,
+                                           tracker_reference)
+    from dvrkds.stages.rectify import check_sizes, recorded_topics
+    from dvrkds.stages.suj_table import resolve_registration
+    from dvrkds.tool import KEYPOINT_NAMES
+    from dvrkds.video_lag import estimate_lag, split_half_spread
+    from dvrkds.vision.segmentation import HsvSegmenter
+
     ingest_dir, calib_dir, out = Path(ingest_dir), Path(calib_dir), Path(out_dir)
     cv2.setNumThreads(1)
     calib = read_ros_stereo(calib_dir)

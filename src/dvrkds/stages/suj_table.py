@@ -4,7 +4,7 @@ docstring), its QC, and reading it back for the registration (`dvrkds.registrati
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import pyarrow as pa
@@ -13,10 +13,10 @@ import pyarrow.parquet as pq
 from dvrkds.bags.records import joint_state_record, pose_record
 from dvrkds.bags.topics import SUJ_ROLES
 from dvrkds.errors import InputError
-from dvrkds.geometry import quat_to_matrix
-from dvrkds.kinematics.suj import base_to_base, deviation, robust_mean_transform
-from dvrkds.registration import Registration, read_registration_source
 from dvrkds.stages.integrity import check_quaternion, check_values
+
+if TYPE_CHECKING:  # registration imports the kinematics (torch), which ingest does not need
+    from dvrkds.registration import Registration
 
 SUJ_FILE = "suj.parquet"
 
@@ -33,6 +33,8 @@ def suj_row(role: str, msg: Any, receive_ns: int) -> tuple:
     check_values(rec.position, "position")
     check_quaternion(rec.quaternion)
     T = np.eye(4)
+    from dvrkds.geometry import quat_to_matrix  # (geometry imports torch: ingest without SUJ topics needs none)
+
     T[:3, :3] = quat_to_matrix(np.asarray(rec.quaternion, np.float64)[None])[0]
     T[:3, 3] = rec.position
     return arm, source, rec.stamp_ns, receive_ns, T.reshape(-1), np.zeros(0)
@@ -70,6 +72,8 @@ def suj_qc(rows: list[tuple], topics: Mapping[str, str], max_mm: float, max_deg:
             q["motion_mm"], q["motion_deg"] = float(dev[0] * 1000.0), float(np.degrees(dev[1:].max(initial=0.0)))
         else:
             T = np.array([r[4] for r in mine]).reshape(-1, 4, 4)
+            from dvrkds.kinematics.suj import deviation, robust_mean_transform
+
             q["motion_mm"], q["motion_deg"] = deviation(T, robust_mean_transform(T))
         streams[f"suj_{key[0]}_{key[1]}"] = q
         judged = not (key == ("psm", "cp"))
@@ -126,16 +130,20 @@ def suj_base_to_base(ingest_dir: Path) -> tuple[np.ndarray, dict[str, Any]] | No
     j = np.clip(np.searchsorted(t_e, t_p), 1, len(t_e) - 1) if len(t_e) > 1 else np.zeros(len(t_p), np.int64)
     if len(t_e) > 1:
         j = np.where(np.abs(t_e[j - 1] - t_p) <= np.abs(t_e[j] - t_p), j - 1, j)
+    from dvrkds.kinematics.suj import base_to_base, deviation, robust_mean_transform
+
     samples = base_to_base(T_e[j], T_p)
     T = robust_mean_transform(samples)
     mm, deg = deviation(samples, T)
     return T, {"samples": int(len(samples)), "motion_mm": mm, "motion_deg": deg}
 
 
-def resolve_registration(registration_yaml: Path, ingest_dir: Path) -> Registration:
+def resolve_registration(registration_yaml: Path, ingest_dir: Path) -> "Registration":
     """The registration of one recording: registration.yaml as written, or, with `registration: suj`,
     its T_ecmtip_cam and the base-to-base transform from the recording's setup joints
     (suj_base_to_base over ingest_dir/suj.parquet). One line when the bag had no SUJ poses."""
+    from dvrkds.registration import Registration, read_registration_source
+
     if read_registration_source(registration_yaml) == "fixed":
         return Registration.read(registration_yaml)
     found = suj_base_to_base(Path(ingest_dir))
