@@ -6,6 +6,7 @@ import dataclasses
 import json
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -111,3 +112,25 @@ def test_dvrkds_correct_takes_a_workspace_trajectorys_applied_lag(tmp_path):
     qc.write_text(json.dumps({"video_lag_ms": 412.5, "lag_source": "auto"}))
     assert _applied_lag(tmp_path, {"trajectory": "t"}) == 412.5
     assert _applied_lag(tmp_path, {"trajectory": "other"}) == 0.0 and _applied_lag(tmp_path, {}) == 0.0
+
+
+def test_frames_without_an_observation_are_left_out_of_training_and_evaluation(tmp_path):
+    """A video lag (or a gap) leaves a frame without joints at its instant: NaN theta_obs, which would
+    poison every loss it enters; load_frames leaves it out."""
+    import shutil
+
+    from test_labels_common import shards_workspace
+    from dvrkds.correction.data import load_frames
+
+    root = tmp_path / "shards"
+    shutil.copytree(shards_workspace() / "data/shards", root)
+    before = load_frames(root, "train", 48, 36)
+    path = sorted(root.rglob("train-*.parquet"))[0]
+    t = pq.read_table(path)
+    theta = np.array(t["theta_obs"].to_pylist())
+    theta[0] = np.nan
+    col = pa.FixedSizeListArray.from_arrays(pa.array(theta.reshape(-1), pa.float64()), theta.shape[1])
+    i = t.schema.get_field_index("theta_obs")
+    pq.write_table(t.set_column(i, t.schema.field(i), col.cast(t.schema.field(i).type)), path)
+    after = load_frames(root, "train", 48, 36)
+    assert len(after) == len(before) - 1 and np.isfinite(after.theta_obs).all()

@@ -164,7 +164,7 @@ def load_frames(root, split, width: int, height: int, scenario=None, trajectory=
     missing = sorted(set(cat["calib_set"].tolist()) - set(cameras))
     if missing:
         raise InputError(f"{root}/meta/info.json: no camera matrices for calibration set(s) {', '.join(missing)}")
-    return FrameSet(
+    frames = FrameSet(
         trajectory=cat["trajectory"].astype(str), scenario=cat["scenario"].astype(str), calib_set=cat["calib_set"].astype(str),
         frame_index=cat["frame_index"], stamp_ns=cat["stamp_ns"], masks=np.concatenate(masks),
         keypoints=np.stack((cat["keypoints_left"], cat["keypoints_right"]), axis=1).astype(np.float32),
@@ -174,3 +174,7 @@ def load_frames(root, split, width: int, height: int, scenario=None, trajectory=
         theta_obs=cat["theta_obs"].astype(np.float32), T_obs=cat["T_cam_eef_obs"], T_gt=cat["T_cam_eef_gt"],
         gt_valid=cat["gt_valid"].astype(bool), cameras=cameras,
     )
+    # a frame without an observation (no joints at its instant: the recording's ends, a gap, a video lag
+    # that moves the instant past the joints) has nothing to correct and nothing to train on
+    observed = np.isfinite(frames.theta_obs).all(1)
+    return frames if observed.all() else frames.subset(observed)

@@ -58,8 +58,10 @@ def measure_dataset(root: Path) -> list[str]:
     reader = ShardReader(root / "data/shards")
     gt = q.label_error_m * 1000
     obs = q.observation_error_m * 1000
+    obs = obs[np.isfinite(obs).all(1)]  # frames without joints at their instant have no observation
     counts = ", ".join(f"{k} {v['trajectories']} trajectories / {v['frames']} frames" for k, v in info["splits"].items() if v["frames"])
     return [f"shards: {reader.count()} stereo frames in {len(reader.files)} file(s) under data/shards: {counts}",
             f"tracker labels vs truth: translation RMSE {np.sqrt((gt ** 2).mean()):.2f} mm over {len(gt)} frames with gt_valid (target <= 0.5 mm)",
-            "uncorrected observation vs truth (what the model must correct): RMS x {:.2f}, y {:.2f}, z {:.2f} mm".format(*np.sqrt((obs ** 2).mean(0))),
+            "uncorrected observation vs truth (what the model must correct): RMS x {:.2f}, y {:.2f}, z {:.2f} mm over {} frames"
+            .format(*np.sqrt((obs ** 2).mean(0)), len(obs)),
             f"segmentation (left, every {IOU_EVERY}th frame): mean IoU {np.mean(q.iou):.3f} against the true masks (target >= 0.90)"]

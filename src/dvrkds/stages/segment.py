@@ -100,7 +100,7 @@ class Settings:
         return dict(trajectory=trajectory, sam2_checkpoint=self.sam2_checkpoint, masks_dir=self.masks_dir, **hsv)
 
 
-def _priors(camera: dict | None, thetas: dict[int, list[float]], tool: str, pairs: list[int]) -> dict[int, np.ndarray]:
+def rendered_priors(camera: dict | None, thetas: dict[int, list[float]], tool: str, pairs: list[int]) -> dict[int, np.ndarray]:
     """{pair: (2, H, W) uint8 silhouettes (left, right)} of the pairs with an observation."""
     if camera is None:
         return {}
@@ -130,7 +130,7 @@ def _segment_group(task: tuple) -> list[tuple[int, bytes, bytes, int, int]]:
     seg = _SEGMENTERS[key]
     t = pq.ParquetFile(src).read_row_group(g)
     pairs = [int(p) for p in t["pair_index"].to_pylist()]
-    priors = _priors(camera, thetas, tool, pairs)
+    priors = rendered_priors(camera, thetas, tool, pairs)
     out = []
     for p, a, b in zip(pairs, t["image_left"].to_pylist(), t["image_right"].to_pylist()):
         row: list[Any] = [p]
@@ -147,7 +147,7 @@ def _segment_group(task: tuple) -> list[tuple[int, bytes, bytes, int, int]]:
     return out
 
 
-def _observations(rectify_dir: Path, labels_dir: Path) -> tuple[dict, dict[int, list[float]], str]:
+def prior_inputs(rectify_dir: Path, labels_dir: Path) -> tuple[dict, dict[int, list[float]], str]:
     """The prior's inputs: the rectified camera (StereoCamera's fields, from rectify's calib.json), the valid
     observations {pair: theta_obs (10,)} and the tool (labels' qc.json)."""
     cal_path, lab_path, qc_path = rectify_dir / "calib.json", labels_dir / "labels.parquet", labels_dir / "qc.json"
@@ -177,7 +177,7 @@ def segment_trajectory(rectify_dir: Path | str, labels_dir: Path | str | None, o
     if settings.prior:
         if labels_dir is None:
             raise InputError("params.yaml: segment.prior is true, which needs the labels stage's folder of the trajectory")
-        camera, thetas, tool = _observations(Path(rectify_dir), Path(labels_dir))
+        camera, thetas, tool = prior_inputs(Path(rectify_dir), Path(labels_dir))
     out.mkdir(parents=True, exist_ok=True)
     pf = pq.ParquetFile(src)
     pair_col = pf.schema_arrow.get_field_index("pair_index")
