@@ -73,6 +73,7 @@ def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:
 
     from dvrkds.kinematics.parametrization import theta_to_frames
     from dvrkds.kinematics.tables import TOOLS
+    from dvrkds.stages.labels import labels_tool
     from dvrkds.tool import shaft_lines as projected_lines
 
     lab_path, qc_path = Path(labels_dir) / "labels.parquet", Path(labels_dir) / "qc.json"
@@ -85,7 +86,7 @@ def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:
         return {}
     pairs = np.asarray(lab["pair_index"].to_pylist())[ok]
     theta = torch.as_tensor(np.asarray(lab["theta_obs"].to_pylist(), np.float64)[ok])
-    frames = theta_to_frames(theta, TOOLS[json.loads(qc_path.read_text()).get("tool", "large_needle_driver_400006")])
+    frames = theta_to_frames(theta, TOOLS[labels_tool(qc_path)])
     lines = torch.stack([projected_lines(frames, camera, s) for s in ("left", "right")], 1).numpy()
     return {int(p): lines[i] for i, p in enumerate(pairs) if np.isfinite(lines[i]).all()}
 

@@ -145,6 +145,14 @@ def make_labels(tracker_path: Path, frames_path: Path, tracker_yaml: Path | None
     return table, qc
 
 
+def labels_tool(qc_path: Path) -> str:
+    """The instrument (dvrkds.kinematics.tables.TOOLS key) the labels' theta_obs is of, from their qc.json."""
+    tool = json.loads(Path(qc_path).read_text()).get("tool")
+    if not isinstance(tool, str):
+        raise InputError(f"{qc_path}: no tool; re-run the labels stage")
+    return tool
+
+
 def write_labels(out_dir: Path, table: pa.Table, qc: dict) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, out_dir / LABELS_FILE, compression="zstd")

@@ -161,7 +161,9 @@ def prior_inputs(rectify_dir: Path, labels_dir: Path) -> tuple[dict, dict[int, l
     lab = pq.read_table(lab_path, columns=["pair_index", "theta_obs", "obs_valid"])
     thetas = {int(p): list(th) for p, th, ok in zip(lab["pair_index"].to_pylist(), lab["theta_obs"].to_pylist(),
                                                      lab["obs_valid"].to_pylist()) if ok}
-    return camera, thetas, str(json.loads(qc_path.read_text()).get("tool", "large_needle_driver_400006"))
+    from dvrkds.stages.labels import labels_tool  # (here: labels imports torch)
+
+    return camera, thetas, labels_tool(qc_path)
 
 
 def segment_trajectory(rectify_dir: Path | str, labels_dir: Path | str | None, out_dir: Path | str, trajectory: str,
