@@ -92,7 +92,13 @@ def test_the_lag_stage_finds_a_simulated_lag_and_the_joints_then_match_the_insta
     t = pq.read_table(lagged / "raw" / "t" / "truth.parquet").to_pandas().set_index("stamp_ns")
     rows = f[f.joints_valid]
     measured = np.stack(t.loc[rows.stamp_ns, "psm_q_measured"].map(np.asarray))
-    assert np.abs(np.stack(rows.psm_q)[:, :2] - measured[:, :2]).max() < 0.02  # rad; without the lag: ~0.1
+    assert np.abs(np.stack(rows.psm_q)[:, :2] - measured[:, :2]).max() < 0.02  # rad
+    # the control: the same pairs without the lag are off by far more
+    sync_trajectory(lagged / "ingest", None, lagged / "sync0", dataclasses.replace(stage_settings("sync"), lag_ms=0.0))
+    f0 = pq.read_table(lagged / "sync0" / "frames.parquet").to_pandas()
+    rows0 = f0[f0.joints_valid]
+    measured0 = np.stack(t.loc[rows0.stamp_ns, "psm_q_measured"].map(np.asarray))
+    assert np.abs(np.stack(rows0.psm_q)[:, :2] - measured0[:, :2]).max() > 0.05
 
 
 def test_a_low_confidence_estimate_keeps_zero_says_so_and_warns(lagged, capsys):

@@ -135,7 +135,6 @@ def estimate_lag(views: list[View], grid_ns: np.ndarray, kinematic: np.ndarray, 
     # and bumpy: its centre is the estimate), re-centred once on that peak
     lag = float(coarse[best])
     half = FINE_STEPS * coarse_step_ms
-    fr2, fused, fine = np.full(1, np.nan), np.zeros(1, np.int64), np.array([lag])
     for _ in range(2):
         fine = np.arange(lag - half, lag + half + 0.5, 1.0)
         fr2, fused = lag_scores(views, grid_ns, kinematic, fine, min_frames, common=True)
@@ -145,7 +144,7 @@ def estimate_lag(views: list[View], grid_ns: np.ndarray, kinematic: np.ndarray, 
         a2, a1, _ = np.polyfit(fine[ok] - lag, fr2[ok], 2)
         step = -a1 / (2 * a2) if a2 < 0 else float(fine[ok][np.argmax(fr2[ok])] - lag)
         lag += float(np.clip(step, -half, half))
-    k = int(np.nanargmin(np.abs(fine - lag))) if np.isfinite(fr2).any() else 0
+    k = int(np.argmin(np.abs(fine - lag)))
     far = np.abs(coarse - lag) > exclusion_ms
     r2_other = float(np.nanmax(r2[far])) if np.isfinite(r2[far]).any() else 0.0
     r2_best = float(np.nanmax(fr2)) if np.isfinite(fr2).any() else float(r2[best])

@@ -60,12 +60,6 @@ def side_features(image: np.ndarray, side: str, segmenter: Any, hough: dict[str,
     return SideFeatures(m, np.asarray(r.lines, np.float64).reshape(2, 2), bool(r.valid), small)
 
 
-def pair_features(left: np.ndarray, right: np.ndarray, segmenter: Any, hough: dict[str, Any], pair_index: int = 0,
-                  size: tuple[int, int] | None = None) -> PairFeatures:
-    """`side_features` of both rectified images (`Corrector.features` runs them in two threads)."""
-    return PairFeatures.of(*(side_features(img, s, segmenter, hough, pair_index, size) for s, img in zip(SIDES, (left, right))))
-
-
 def frame_batch(masks: np.ndarray, keypoints: np.ndarray, keypoint_conf: np.ndarray, lines: np.ndarray,
                 lines_valid: np.ndarray, theta_obs: np.ndarray, camera: StereoCamera, width: int, height: int,
                 min_conf: float = 0.0) -> FrameBatch:

@@ -156,16 +156,7 @@ class StereoImager:
         verts, faces, part = place_capsule_meshes(tool_capsules, self._tool_radii, _SEGMENTS, _RINGS)
         tool_img, tri_mask = shade(verts, faces, self._tool_colors[part], cam, side, image, shininess=self._tool_shininess[part])
         tool_mask = rasterize_capsules(tool_capsules, self._tool_radii, cam, side)
-        visible = tool_mask
-        if occ_mask is not None:
-            overlap = np.nonzero(occ_mask & (tool_mask > 0))
-            if len(overlap[0]):
-                rays = self._ray_grid()[overlap]
-                d_tool = capsule_ray_depth(tool_capsules - eye, self._tool_radii, rays)
-                d_occ = capsule_ray_depth(occ_ends - eye, occ_radii, rays)
-                front = d_occ < d_tool
-                visible = tool_mask.copy()
-                visible[overlap[0][front], overlap[1][front]] = 0
+        visible = self._hidden(tool_capsules, tool_mask, occ_mask, occ_ends, occ_radii, eye)
         # the exact outline decides coverage: restore what the triangles painted outside it
         restore = cv2.bitwise_and(tri_mask, cv2.bitwise_not(visible))
         cv2.copyTo(image, restore, tool_img)

@@ -30,7 +30,6 @@ from dvrkds.params import Section
 from dvrkds.vision.parallel import map_chunks
 from dvrkds.vision.segmentation import BACKENDS, PNG_MASK, make_segmenter
 
-# single-channel 8-bit PNG, fast: no PNG row filter (masks are flat), zlib level 1 (~0.7 ms, ~3 KB)
 MASK_SCHEMA = pa.schema([("pair_index", pa.int32()), ("mask_left", pa.binary()), ("mask_right", pa.binary())])
 _SEGMENTERS: dict[str, Any] = {}  # per worker process, by back-end configuration
 HSV_KEYS = ("sat_min", "sat_max", "open_px", "close_px", "min_area_px", "edge_chroma", "edge_px", "grey_bg_border",
@@ -140,7 +139,7 @@ def _segment_group(task: tuple) -> list[tuple[int, bytes, bytes, int, int]]:
             if img is None:
                 raise InputError(f"{src}: pair {p}: the {side} rectified image cannot be decoded; re-run rectify")
             prior = priors[p][k] if p in priors else None
-            m = seg.segment(img, side, p, prior=prior) if prior is not None else seg.segment(img, side, p)
+            m = seg.segment(img, side, p, prior=prior)
             areas.append(int(cv2.countNonZero(m)))
             row.append(cv2.imencode(".png", m, PNG_MASK)[1].tobytes())
         out.append((*row, *areas))
