@@ -4,6 +4,7 @@ one line each. A tiny simulated trajectory (1 s) run through `dvrkds run shards`
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -195,6 +196,28 @@ def test_dvrkds_correct_round_trip(workspace, evaluated, tmp_path):
     d = np.array([np.linalg.norm(pos[row[int(s)]] - offline.T[k, :3, 3]) for k, s in enumerate(frames.stamp_ns)]) * 1e3
     correction = np.median(np.linalg.norm(offline.T[:, :3, 3] - frames.T_obs[:, :3, 3], axis=1)) * 1e3
     assert np.median(d) < 0.5 and d.max() < 2.0 < correction  # mm; the tiny model's correction is ~28 mm
+    _check_agreement(out, frames, offline, d, tmp_path)
+
+
+def _check_agreement(out: Path, frames, offline, d: np.ndarray, tmp_path: Path) -> None:
+    """evaluation.agreement on the round trip's bag: its position figures are the test's own
+    differences `d` (mm), its rotation figures are those of the poses, and one prediction moved by
+    3 mm moves the maximum to about 3 mm."""
+    from dvrkds.evaluation.agreement import agreement
+    from dvrkds.evaluation.report import write_predictions
+
+    path = tmp_path / "predictions.parquet"
+    write_predictions(path, frames, offline)
+    a = agreement(out, path, TRAJ)
+    assert a.frames == len(frames)
+    assert a.median_mm == pytest.approx(float(np.median(d)), abs=1e-9) and a.max_mm == pytest.approx(float(d.max()), abs=1e-9)
+    assert 0 <= a.median_deg <= a.max_deg < 5.0
+    moved = dataclasses.replace(offline, T=offline.T.copy())
+    moved.T[0, :3, 3] += [0.003, 0.0, 0.0]
+    write_predictions(path, frames, moved)
+    assert agreement(out, path, TRAJ).max_mm == pytest.approx(3.0, abs=d.max() + 1e-6)
+    with pytest.raises(InputError, match="no predictions of nowhere_000"):
+        agreement(out, path, "nowhere_000")
 
 
 def _bad(ws: Path, out: Path, *args: str) -> str:

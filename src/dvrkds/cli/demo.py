@@ -65,7 +65,8 @@ def demo(
 
 
 def _demo_corrected_bag(root: Path) -> None:
-    """`dvrkds correct` on the first test trajectory: a corrected bag under data/reports/demo/, its summary."""
+    """`dvrkds correct` on the first test trajectory: a corrected bag under data/reports/demo/, its summary,
+    and how far its poses lie from the evaluate stage's predictions of the same frames."""
     split = root / "data/interim/split.yaml"
     if not split.is_file() or not (root / "data/models/finetuned").is_dir():
         return
@@ -77,6 +78,11 @@ def _demo_corrected_bag(root: Path) -> None:
     out = root / "data/reports/demo" / f"{tests[0]}_corrected"
     typer.echo(f"   dvrkds correct {tests[0]} --out {out.relative_to(root)}")
     _dvrkds(["correct", tests[0], "--model", "data/models/finetuned", "--out", str(out)], root)
+    predictions = root / "data/reports/predictions/test/finetuned.parquet"
+    if predictions.is_file():
+        from dvrkds.evaluation.agreement import agreement
+
+        typer.echo(f"   against evaluate's finetuned predictions: {agreement(out, predictions, tests[0]).line()}")
 
 
 def simulator_check(out: Path, iterations: int) -> None:
