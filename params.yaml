@@ -38,9 +38,11 @@ segment:
   edge_px: 5            # hsv: ... within a band of this kernel size (px)
   grey_bg_border: 0.5   # hsv: a white/grey background when the low-saturation mask holds more than this share of the image border (0: off)
   grey_bg_contrast: 0.12 # hsv: ... then tool = grey pixels whose brightness differs from the background's around them by more than this (relative)
+  grey_bg_fill_px: 9    # hsv: ... and the holes of its mask filled after a closing of this size (px at 640 px width; 0: off): light metal on a white drape
   specular_v: 230       # hsv, no prior: components with half their pixels at V >= this are specular highlights (0: off)
   min_width_px: 10      # hsv, no prior: components nowhere this wide are thread (0: off; scale with the image width, 10 at 640 px)
   comp_chroma_max: 25   # hsv, no prior: components of mean chroma (max - min of B, G, R) above this are pale tissue (0: off)
+  vignette_ratio: 0.5   # hsv, no prior: components half in the dark periphery (rings below this x the centre's brightness) are the endoscope's vignette (0: off)
   pixel_chroma_max: 18  # hsv: pixels of chroma (max - min of B, G, R) above this are not tool: pale tissue (0: off; the tool's stay below 13)
   prior_max_shift_px: 150 # prior: moved to the colour evidence by up to this (px at 640 px width, scaled with it): the hand-eye error (5-15 mm at 10 cm)
   prior_dilate_px: 25   # prior: the tool lies within this distance (px) of the moved prior: its rotation and scale error

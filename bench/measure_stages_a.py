@@ -1,8 +1,9 @@
-"""Measure the ingest, sync, rectify, segment and features stages on a fresh simulated campaign
+"""Measure the ingest, lag, sync, rectify, labels, segment and features stages on a fresh simulated campaign
 against its hidden truth.parquet files, and print each figure next to its target.
 
     .venv/bin/python bench/measure_stages_a.py [--trajectories 1] [--duration 3] [--novel 1] [-j 2] [--keep DIR]
         [--scenarios NAME ...]   (e.g. --scenarios hard: the hard campaign, docs/simulator.md)
+        [-S segment.prior=true -S features.prior=true]   (params.yaml overrides for every stage run)
 
 What is measured (truth.parquet is read here only, never by the pipeline):
 - sync: max |joint - truth measured joint| at the pair stamps (rotary rad, insertion m); pairs
@@ -44,7 +45,7 @@ import pyarrow.parquet as pq
 import yaml
 
 MAIN = Path(__file__).resolve().parents[1]
-STAGES = ("ingest", "sync", "rectify", "segment", "features")
+STAGES = ("ingest", "lag", "sync", "rectify", "labels", "segment", "features")
 
 
 def sh(cmd, cwd, env=None):
@@ -167,6 +168,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="workspace folder to keep (default: a temporary one)")
     ap.add_argument("--scenarios", action="append", default=None,
                     help="scenarios to simulate (repeat; 'hard' for the hard ones; default: dvrkds simulate's)")
+    ap.add_argument("--set", "-S", action="append", default=[], metavar="KEY=VALUE",
+                    help="a params.yaml override for every stage run (repeat), e.g. segment.prior=true")
     args = ap.parse_args()
     ws = args.keep or Path(tempfile.mkdtemp(prefix="dvrkds-measure-a-"))
     ws.mkdir(parents=True, exist_ok=True)
@@ -183,8 +186,9 @@ def main() -> None:
     if not (ws / "pipeline").exists():
         (ws / "pipeline").symlink_to(MAIN / "pipeline")
     times = {}
+    overrides = [x for kv in args.set for x in ("-S", kv)]
     for st in STAGES:
-        times[st] = sh([dv, "run", st, "-j", str(args.jobs)], ws, env)
+        times[st] = sh([dv, "run", st, "-j", str(args.jobs)] + overrides, ws, env)
     records = yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"]
     print(f"campaign: {len(records)} trajectories x {args.duration:g} s (seed {args.seed}, simulated in {sim_s:.0f} s): "
           + ", ".join(f"{r['trajectory']}" for r in records))
@@ -282,7 +286,7 @@ def main() -> None:
         shutil.copy(ws / "stages.yaml", sp / "stages.yaml")
         shutil.copy(ws / "params.yaml", sp / "params.yaml")
         (sp / "pipeline").symlink_to(MAIN / "pipeline")
-        lt = {st: sh([dv, "run", st, "-j", str(args.jobs)], sp, env) for st in STAGES}
+        lt = {st: sh([dv, "run", st, "-j", str(args.jobs)] + overrides, sp, env) for st in STAGES}
         rec = yaml.safe_load((sp / "data/raw/manifest.yaml").read_text())["trajectories"][0]
         n_long = len(pq.read_table(sp / "data" / "interim" / "sync" / rec["trajectory"] / "frames.parquet", columns=["pair_index"]))
         lref_s, lref_frames = reference_pass(sp / "data/raw" / rec["bag"], sp / "calib" / rec["calibration"])

@@ -54,6 +54,30 @@ def _drape(rng, grey=230.0):
     return np.stack([g * 0.99, g, g * 1.01], axis=-1).astype(np.float32)
 
 
+def _field_stop(canvas):
+    """The endoscope's field stop: full light inside a circle of 75 % of the half diagonal, falling
+    to nearly black over the next 15 % (the corners)."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    r = np.hypot(xx - W / 2, yy - H / 2) / np.hypot(W / 2, H / 2)
+    return canvas * np.clip(1.0 - (r - 0.75) / 0.15, 0.06, 1.0)[..., None]
+
+
+def _light_metal_tool(canvas, truth, start, end, width, grey):
+    """A dark shaft, then a metal part as bright as the drape (`grey`) with darker rims: only its
+    outline differs from the background."""
+    s, e = np.array(start, float), np.array(end, float)
+    d = (e - s) / np.linalg.norm(e - s)
+    shaft = np.zeros((H, W), np.uint8)
+    cv2.line(shaft, tuple(map(int, s)), tuple(map(int, e)), 255, width)
+    metal = np.zeros((H, W), np.uint8)
+    cv2.line(metal, tuple(map(int, e)), tuple(map(int, e + 2.5 * d * width)), 255, int(width * 0.8))
+    rim = cv2.morphologyEx(metal, cv2.MORPH_GRADIENT, np.ones((5, 5), np.uint8))
+    canvas[shaft > 0] = SHAFT
+    canvas[metal > 0] = (grey * 0.98, grey, grey * 1.02)
+    canvas[(rim > 0) & (shaft == 0)] = (grey * 0.55,) * 3
+    truth |= (shaft | metal) > 0
+
+
 def scene(kind, seed=0):
     """(image BGR uint8, truth mask bool, prior uint8 0/255: the truth moved by (6, -4) px)."""
     rng = np.random.default_rng(seed)
@@ -78,11 +102,27 @@ def scene(kind, seed=0):
             cv2.circle(canvas, c, r, (165, 170, 212), -1, cv2.LINE_AA)
     if kind == "pale_touch":  # pale tissue of saturation below sat_min, under the tool's shaft
         cv2.circle(canvas, (520, 330), 90, (196, 199, 226), -1, cv2.LINE_AA)
-    _draw_tool(canvas, truth, (W + 20, H - 60), (390, 230), 40)
+    if kind == "vignette_drape":  # a white drape, the light metal as bright as it, the field stop's dark corners
+        canvas = _drape(rng, 200.0)
+        _light_metal_tool(canvas, truth, (W - 140, H + 20), (330, 200), 44, 200.0)
+    else:
+        _draw_tool(canvas, truth, (W + 20, H - 60), (390, 230), 40)
     if kind == "second_tool":
         other = np.zeros((H, W), bool)
         _draw_tool(canvas, other, (-20, H - 40), (200, 260), 38)
+    if kind == "crossing_tool":  # the other arm's instrument in front of the tracked one, across its shaft
+        other = np.zeros((H, W), bool)
+        _draw_tool(canvas, other, (-20, 300), (W + 20, 360), 42)
+        truth &= ~other
+    if kind == "vignette_tissue":  # pale tissue reaching into a dark corner: its chroma falls with the light
+        cv2.circle(canvas, (40, 40), 150, (196, 199, 226), -1, cv2.LINE_AA)
+    if kind in ("vignette_drape", "vignette_tissue"):
+        canvas = _field_stop(canvas)
     prior = np.roll(np.roll(truth.astype(np.uint8) * 255, 6, axis=1), -4, axis=0)
+    if kind == "crossing_tool":  # the prior knows nothing of the other instrument
+        whole = np.zeros((H, W), bool)
+        _draw_tool(np.zeros((H, W, 3), np.float32), whole, (W + 20, H - 60), (390, 230), 40)
+        prior = np.roll(np.roll(whole.astype(np.uint8) * 255, 6, axis=1), -4, axis=0)
     return _finish(canvas, rng), truth, prior
 
 
@@ -103,6 +143,25 @@ def test_colour_model_alone_on_real_failure_modes(seg, kind):
     highlights, a pale thread and pale tissue (IoU 0.41-0.72 with the saturation mask alone)."""
     img, truth, _ = scene(kind)
     assert iou(seg.segment(img), truth) > 0.9
+
+
+@pytest.mark.parametrize("kind", ["vignette_tissue", "vignette_drape"])
+def test_colour_model_alone_leaves_the_vignette_and_fills_light_metal(seg, kind):
+    """Pale tissue in the endoscope's dark corner passed every test of the colour model (IoU 0.79);
+    over a white drape the dark corners and the field stop's falloff were taken for tool, and the
+    light metal, as bright as the drape, left a hole inside its outline (IoU 0.22). The tool's own
+    pixels in the dark corners are lost (IoU 0.93, 0.89)."""
+    img, truth, _ = scene(kind)
+    assert iou(seg.segment(img), truth) > 0.85
+
+
+def test_prior_cuts_a_crossing_instrument_out():
+    """The other arm's instrument crosses the tracked tool in front of it, and the colour mask is
+    one blob of both: the part of the crossing shaft within the prior's reach went with the tool
+    (IoU 0.62); its band is cut out."""
+    seg = make_segmenter("hsv", **stage_settings("segment").options("t"))
+    img, truth, prior = scene("crossing_tool")
+    assert iou(seg.segment(img, "left", 0, prior=prior), truth) > 0.9
 
 
 @pytest.mark.parametrize("kind", ["tissue", "drape", "grey_drape", "specular", "thread", "pale", "second_tool"])

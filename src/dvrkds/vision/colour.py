@@ -8,6 +8,8 @@ below removes one of them; `dvrkds.vision.segmentation.HsvSegmenter` chains them
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -88,7 +90,84 @@ def _smooth_background(v: np.ndarray, weight: np.ndarray, contrast: float) -> np
     return np.where(den > 0.3, local, fit)
 
 
-def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: float, sat: int) -> np.ndarray:
+def radial_median(v: np.ndarray) -> np.ndarray:
+    """(h, w) float32 -> (h, w) float32: each pixel gets the median of its ring (1 px wide) about
+    the image centre. An endoscope's vignette and field stop darken the image with the distance
+    from the centre, and the tool covers a small share of each ring, so this is the background's
+    brightness at that distance."""
+    h, w = v.shape
+    r = _ring_index(h, w)
+    values = v.ravel()
+    order = np.lexsort((values, r))  # by ring, then by brightness within the ring
+    counts = np.bincount(r)
+    starts = np.cumsum(counts) - counts
+    sorted_values = values[order]
+    lower, upper = sorted_values[starts + (counts - 1) // 2], sorted_values[starts + counts // 2]
+    profile = np.where(counts > 0, 0.5 * (lower + upper), 0.0).astype(np.float32)
+    return profile[r].reshape(h, w)
+
+
+@functools.lru_cache(maxsize=8)
+def _ring_index(h: int, w: int) -> np.ndarray:
+    """(h * w,) int64, read-only: each pixel's distance from the image centre, rounded down."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    r = np.hypot(xx - (w - 1) / 2.0, yy - (h - 1) / 2.0).astype(np.int64).ravel()
+    r.setflags(write=False)
+    return r
+
+
+def _small_v(hsv: np.ndarray) -> np.ndarray:
+    H, W = hsv.shape[:2]
+    return cv2.resize(hsv[..., 2], (max(1, W // 8), max(1, H // 8)), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def unlit_periphery(hsv: np.ndarray, ratio: float) -> np.ndarray | None:
+    """(H, W) uint8 0/255: where the endoscope's vignette leaves the image dark (its rings'
+    median brightness, `radial_median` at 1/8 resolution, below `ratio` x the central quarter's);
+    None when nothing is (or ratio <= 0). The dark, unsaturated corners pass the saturation test."""
+    _, dark = _periphery(_small_v(hsv), ratio)
+    if dark is None:
+        return None
+    return cv2.resize(dark.astype(np.uint8) * 255, (hsv.shape[1], hsv.shape[0]), interpolation=cv2.INTER_NEAREST)
+
+
+def _periphery(v: np.ndarray, ratio: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(rings' median (h, w), dark (h, w) bool or None when no cell is) of a 1/8-resolution
+    brightness image: dark where the rings' median is below `ratio` x the central quarter's."""
+    if ratio <= 0:
+        return None, None
+    ring = radial_median(v)
+    h, w = v.shape
+    central = _ring_index(h, w).reshape(h, w) <= 0.25 * min(h, w)
+    dark = ring < ratio * float(np.median(v[central]))
+    return ring, (dark if dark.any() else None)
+
+
+#: grey levels below which a brightness difference from a grey background is sensor and JPEG noise
+#: (in a dark vignetted corner 12 % of the brightness is a few levels)
+GREY_NOISE = 12.0
+#: a hole of the tool's mask over a grey background is filled up to this share of the image
+MAX_HOLE_SHARE = 0.02
+
+
+def fill_holes(mask: np.ndarray, close_px: int) -> np.ndarray:
+    """(H, W) uint8 0/255: a closing with a `close_px` disk, then the holes (regions not reaching
+    the image border, smaller than MAX_HOLE_SHARE of it) filled. Over a white drape the light metal
+    matches the background and only its outline differs from it."""
+    k = disk(close_px)
+    if k is None:
+        return mask
+    m = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, k)
+    contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return m
+    limit = MAX_HOLE_SHARE * m.size
+    holes = [c for c, (_, _, _, parent) in zip(contours, hierarchy[0]) if parent >= 0 and cv2.contourArea(c) < limit]
+    return cv2.drawContours(m, holes, -1, 255, thickness=cv2.FILLED) if holes else m
+
+
+def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: float, sat: int,
+                    fill_px: int = 0) -> np.ndarray:
     """Separate the tool from a white or grey background that the saturation mask took with it.
 
     When the mask holds more than `border` of the image's border band, the background itself is
@@ -96,37 +175,47 @@ def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: 
     than `contrast` (relative; the background's brightness: `_smooth_background` at 1/8
     resolution) and is grey: chroma (max - min of B, G, R) at most `sat` / 255 of max(V, 96), the
     saturation test with a floor under V, since a dark grey's saturation is mostly sensor noise.
+    Where the rings' median (`radial_median`: the vignette) is darker than that and nearer the
+    1/8-resolution cell's own brightness, it is the background. Differences below GREY_NOISE levels
+    are noise. Last the holes the
+    light metal leaves are filled (`fill_holes` with `fill_px`, 0: off).
     (H, W) uint8 in and out; the mask unchanged when the background is saturated or border <= 0.
     """
     if border <= 0 or border_fraction(hsv, mask) <= border:
         return mask
     H, W = mask.shape
-    small = (max(1, W // 8), max(1, H // 8))
-    v = cv2.resize(hsv[..., 2], small, interpolation=cv2.INTER_AREA).astype(np.float32)
-    low = cv2.resize(mask, small, interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
-    bgf = cv2.resize(_smooth_background(v, low, contrast), (W, H), interpolation=cv2.INTER_LINEAR)
+    v = _small_v(hsv)
+    low = cv2.resize(mask, (v.shape[1], v.shape[0]), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+    bg = _smooth_background(v, low, contrast)
+    ring = radial_median(v)
+    # the field stop's falloff is steeper than a quadratic: where the rings' brightness is darker
+    # and nearer the cell's own, it is the background's
+    bg = np.where((ring < bg) & (np.abs(v - ring) < np.abs(v - bg)), ring, bg)
+    bgf = cv2.resize(bg, (W, H), interpolation=cv2.INTER_LINEAR)
     vf = hsv[..., 2].astype(np.float32)
-    differs = cv2.compare(cv2.absdiff(vf, bgf), bgf * contrast, cv2.CMP_GT)
+    differs = cv2.compare(cv2.absdiff(vf, bgf), np.maximum(bgf * contrast, GREY_NOISE), cv2.CMP_GT)
     chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
     grey = cv2.compare(chroma, np.maximum(vf, 96.0) * (sat / 255.0), cv2.CMP_LE)
     lit = cv2.compare(hsv[..., 2], 0, cv2.CMP_GT)
-    return cv2.bitwise_and(cv2.bitwise_and(differs, grey), lit)
+    return fill_holes(cv2.bitwise_and(cv2.bitwise_and(differs, grey), lit), fill_px)
 
 
 def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_width: int, specular_v: int,
-                      chroma_max: float) -> np.ndarray:
+                      chroma_max: float, unlit: np.ndarray | None = None) -> np.ndarray:
     """Drop the blobs (outer contours, filled: cheaper than labelling every pixel) of a (H, W) uint8
     mask that are not tool: smaller than `min_area` px; nowhere `min_width` px wide (suture
     thread, a thin wire: the centres of the `min_width` disks that fit inside cover less than
     min_width**2 px); mostly specular (half their pixels at V >= `specular_v`: highlights on wet
     tissue, not the grey metal); or tinted (mean chroma, max - min of B, G, R, above `chroma_max`:
-    pale tissue). A criterion at 0 is off. Returns the mask, the dropped blobs cleared in place."""
+    pale tissue); or half in the `unlit` (H, W) zone (`unlit_periphery`: the vignette's dark corners,
+    None: off). A criterion at 0 is off. Returns the mask, the dropped blobs cleared in place."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     drop = [c for c in contours if cv2.contourArea(c) < min_area]
-    if min_width > 1 or specular_v > 0 or chroma_max > 0:
+    if min_width > 1 or specular_v > 0 or chroma_max > 0 or unlit is not None:
         k = disk(min_width) if min_width > 1 else None
         for c in contours:
-            if cv2.contourArea(c) >= min_area and not _looks_like_tool(c, mask, hsv, k, min_width, specular_v, chroma_max):
+            if cv2.contourArea(c) >= min_area and not _looks_like_tool(c, mask, hsv, k, min_width, specular_v, chroma_max,
+                                                                        unlit):
                 drop.append(c)
     if drop:
         cv2.drawContours(mask, drop, -1, 0, thickness=cv2.FILLED)
@@ -134,13 +223,15 @@ def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_widt
 
 
 def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, hsv: np.ndarray, k_width: np.ndarray | None, min_width: int,
-                     specular_v: int, chroma_max: float) -> bool:
+                     specular_v: int, chroma_max: float, unlit: np.ndarray | None) -> bool:
     """filter_components' shape and colour tests on one blob, computed on its bounding box."""
     x, y, w, h = cv2.boundingRect(contour)
     blob = np.zeros((h, w), np.uint8)
     cv2.drawContours(blob, [contour], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
     blob = cv2.bitwise_and(blob, mask[y:y + h, x:x + w])  # without its holes
     n = cv2.countNonZero(blob)
+    if unlit is not None and cv2.countNonZero(cv2.bitwise_and(blob, unlit[y:y + h, x:x + w])) >= 0.5 * n:
+        return False
     if k_width is not None:
         core = cv2.erode(blob, k_width, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         if cv2.countNonZero(core) < min_width * min_width:

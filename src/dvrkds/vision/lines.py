@@ -21,6 +21,8 @@ shaft. The shaft, though, always runs out of the image (it is 40 cm long). So:
 5. If still none, the close-up pass: edges converging by up to 16 degrees (a shaft close to the
    camera; 8 before), each with at least 100 edge pixels, since the angle between short edges is
    too uncertain to tell perspective from a wrong pair.
+6. If still none, all of the above once more on the mask smoothed (a Gaussian, thresholded at
+   half): a blurred tool's ragged edge breaks its run from the border into pieces.
 Frames without two such edges are reported not valid (lines NaN).
 
 Pixel thresholds are given for a 640x480 image and scaled by the mask's diagonal / 800 (lengths and
@@ -218,7 +220,8 @@ def _canny_near_mask(mask: np.ndarray, low: float, high: float,
     return edges
 
 
-def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px):
+def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px,
+                border_px: float):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
     box = _canny_box(mask)
     if box is None:
@@ -245,7 +248,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
             keep.append(i)
     cand = found[keep]
     cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0 * px.length)]
-    return pts, found, _BorderRuns(pts, cand, (W, H), px)
+    return pts, found, _BorderRuns(pts, cand, (W, H), px, border_px)
 
 
 class _BorderRuns:
@@ -253,14 +256,14 @@ class _BorderRuns:
     and kept for the second pass. `order` lists the candidates by their count of nearby edge pixels,
     an upper bound of their run's length, most first."""
 
-    def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int], px: _Px) -> None:
+    def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int], px: _Px, border_px: float) -> None:
         self.pts, self.cand, self.size, self.px = pts, cand, size, px
         self.dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0]) if len(cand) else None
         self.bound = (self.dist < 2.5 * px.noise).sum(axis=0) if len(cand) else np.zeros(0, int)
         self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
         self._runs: dict[int, np.ndarray | None] = {}
         W, H = size
-        b = 3.0 * px.noise  # within this of the frame: on the border
+        b = border_px  # within this of the frame: on the border
         self.on_border = (pts[:, 0] < b) | (pts[:, 1] < b) | (pts[:, 0] > W - 1 - b) | (pts[:, 1] > H - 1 - b)
 
     def run(self, k: int) -> np.ndarray | None:
@@ -276,15 +279,43 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
     """One pass of `shaft_lines` with the given step tolerance (px at 640x480), on `_candidates`'
     output; max_angle (rad): how far from parallel the edges may be; min_support: the fewest edge
     pixels each edge needs (px at the mask's size)."""
-    min_run, sep, step = px.min_run, px.min_separation, step_px * px.noise
+    min_run, step = px.min_run, step_px * px.noise
     min_points, look = max(4, int(round(16 * px.length))), max(4, int(round(8 * px.length)))
     # edge 1: the longest straight run (the first candidate of equals). A line's nearby edge pixels
     # bound its run's length, and _grow_fit never lengthens a run: so candidates are visited by
     # that bound and the search stops once no rest can beat the best.
+    # With a prior, when no second edge pairs with it, the next longest first edge near an expected
+    # edge is tried (a close-up's jaws leave the image too, and their edge may be the longest run).
+    tried: set[int] = set()
+    for _ in range(PRIOR_FIRST_EDGES if prior is not None else 1):
+        first_k = _first_edge(runs, min_run, min_points, step, look, prior, tried)
+        if first_k is None:
+            return INVALID
+        first, k = first_k
+        tried.add(k)
+        if first[0] < min_support:
+            return INVALID
+        r = _second_edge(first, mask, pts, found, px, max_angle, min_support, prior)
+        if r.valid:
+            return r
+    return INVALID
+
+
+#: with a prior, how many first edges `_shaft_lines_once` tries
+PRIOR_FIRST_EDGES = 3
+
+
+def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float, look: int, prior: _Prior | None,
+                skip: set[int]) -> tuple[tuple[int, float, float, np.ndarray], int] | None:
+    """((run length, theta, rho, run), candidate index) of the longest straight run from the border
+    (the first candidate of equals) less the candidates in `skip`, near an expected edge when a
+    prior is given; None when there is none."""
     first, first_k = None, -1
     for k in runs.order:
         if runs.bound[k] < min_run or (first is not None and runs.bound[k] < first[0]):
             break
+        if k in skip:
+            continue
         raw = runs.run(k)
         if raw is None or len(raw) < min_run or (first is not None and len(raw) < first[0]):
             continue
@@ -293,11 +324,14 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
             continue
         if len(run) >= min_run and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
             first, first_k = (len(run), th, rh, run), k
-    if first is None:
-        return INVALID
+    return None if first is None else (first, first_k)
+
+
+def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, pts: np.ndarray, found: np.ndarray,
+                 px: _Px, max_angle: float, min_support: int, prior: _Prior | None) -> ShaftLines:
+    """The shaft lines of a first edge (`_first_edge`) and the best second edge; INVALID when none."""
     n1, t1, r1, run1 = first
-    if n1 < min_support:
-        return INVALID
+    min_run, sep = px.min_run, px.min_separation
     # the other edge: along the same stretch of shaft as the first edge's run (it may be partly
     # hidden, so it need not reach the border itself), nearly parallel, on the other side
     d1 = np.array([-math.sin(t1), math.cos(t1)])
@@ -403,6 +437,20 @@ def _inside(mask: np.ndarray, p: np.ndarray) -> bool:
     return 0 <= x < mask.shape[1] and 0 <= y < mask.shape[0] and mask[y, x] > 0
 
 
+#: with `expected`, a found edge may lie this many expected shaft widths from its expected one (at
+#: least prior_offset_px): the hand-eye error in pixels grows as the tool nears the camera, as the
+#: shaft's width does, and reaches about two widths (15 mm against an 8 mm shaft)
+PRIOR_OFFSET_WIDTHS = 2.0
+
+
+def _separation(lines: np.ndarray, shape: tuple[int, ...]) -> float:
+    """The distance (px) between two lines (2, 2) (theta, rho), measured from the point of the first
+    nearest the image centre."""
+    centre = np.array([shape[1] / 2.0, shape[0] / 2.0])
+    p = _project(centre, float(lines[0, 0]), float(lines[0, 1]))
+    return abs(_offset(p, float(lines[1, 0]), float(lines[1, 1])))
+
+
 def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150, hough_threshold: int = 20,
                 min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0,
                 candidates: int = 30, step_px: tuple[float, ...] = (1.5, 2.5), closeup_angle_deg: float = 16.0,
@@ -431,7 +479,7 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
             plus this.
         prior_angle_deg, prior_offset_px: with `expected`, how far (angle; offset where the found
             edge has its pixels) each found edge may lie from its expected one: the reach of the
-            hand-eye and joint errors.
+            hand-eye and joint errors (the offset at least PRIOR_OFFSET_WIDTHS expected shaft widths).
 
     Returns:
         ShaftLines; `valid` is False (lines NaN) when two such edges are not found.
@@ -446,15 +494,35 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
         if e.shape != (2, 2):
             raise ValueError(f"expected must be (2, 2) (theta, rho) of two edges, got shape {e.shape}")
         if np.isfinite(e).all():
-            prior = _Prior(e, math.radians(prior_angle_deg), prior_offset_px * px.length)
+            reach = max(prior_offset_px * px.length, PRIOR_OFFSET_WIDTHS * _separation(e, mask.shape))
+            prior = _Prior(e, math.radians(prior_angle_deg), reach)
             tb, _ = _same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
             bounds = [(abs(tb - float(e[0, 0])) + math.radians(prior_margin_deg), 0)]
-    prep = _candidates(mask, canny_low, canny_high, hough_threshold, candidates, px)
-    if prep is None:
-        return INVALID
-    for max_angle, min_support in bounds:
-        for step in step_px:
-            r = _shaft_lines_once(step, mask, *prep, px, max_angle, min_support, prior)
-            if r.valid:
-                return r
+    for m in (mask, None):
+        m = _smoothed(mask, px) if m is None else m
+        prep = _candidates(m, canny_low, canny_high, hough_threshold, candidates, px,
+                           (PRIOR_BORDER_PX * px.length) if prior is not None else 3.0 * px.noise)
+        if prep is None:
+            continue
+        for max_angle, min_support in bounds:
+            for step in step_px:
+                r = _shaft_lines_once(step, m, *prep, px, max_angle, min_support, prior)
+                if r.valid:
+                    return r
     return INVALID
+
+
+#: with a prior, a run from the border may start this far (px at 640x480) from the image frame: a
+#: vignette darkens the shaft's last px before the frame, and its edge there is ragged
+PRIOR_BORDER_PX = 40.0
+#: the Gaussian (sigma, px at 640x480) that smooths a mask's ragged edges for the last pass
+SMOOTH_SIGMA_PX = 2.5
+
+
+def _smoothed(mask: np.ndarray, px: _Px) -> np.ndarray:
+    """The mask blurred (SMOOTH_SIGMA_PX) and thresholded at half: a straight edge stays where it is,
+    its notches and bumps of a few px (motion blur, a pale background beside the tool) are filled
+    and cut, so that the edge's pixels form one run again."""
+    sigma = SMOOTH_SIGMA_PX * px.noise
+    blurred = cv2.GaussianBlur(mask, (0, 0), sigma)
+    return cv2.compare(blurred, 127, cv2.CMP_GT)

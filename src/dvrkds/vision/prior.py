@@ -111,12 +111,17 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
     """The colour mask made consistent with the prior. hsv (H, W, 3), mask (H, W) uint8 0/255 (the
     colour model's), prior (H, W) bool, the raw rendered silhouette. The prior is moved to the
     colour evidence (`align_prior` within `max_shift_px` at REF_WIDTH px, scaled with the width;
-    ring: dilate_px / 2 to 2 dilate_px). Within the moved prior dilated by `dilate_px` (the rest
-    of its error: rotation, scale, the alignment's step), the colour veto (`bg_ratio`, 0: off)
-    drops background colours, then the blobs (outer contours) that have less than `min_overlap`
-    of their area inside the moved prior (another instrument passing by), or fewer than
-    `min_area` px, go; a closing with `k_close` fills the veto's pinholes (`k_open`: see
-    colour_veto). Returns (H, W) uint8 0/255; empty when the prior is."""
+    ring: dilate_px / 2 to 2 dilate_px); the region is the moved prior dilated by `dilate_px` (the
+    rest of its error: rotation, scale, the jaws' angle, the alignment's step). Within it the colour
+    veto (`bg_ratio`, 0: off) drops background colours; a closing with `k_close` fills the veto's
+    pinholes (`k_open`: see colour_veto). Then each blob (outer contour, filled) of the mask:
+    - goes when less than `min_overlap` of it lies inside the moved prior (another object) or it
+      has fewer than `min_area` px;
+    - is kept whole when at most MERGED_SHARE of it lies outside the region: the colour mask's
+      outline is better than the prior's;
+    - else it is the tool merged with another object (a second instrument crossing it, a drape):
+      it is cut to the region, less the bands of the objects that cross it (`crossing_bands`).
+    Returns (H, W) uint8 0/255; empty when the prior is."""
     out = np.zeros_like(mask)
     p8 = prior.astype(np.uint8) * 255
     if cv2.countNonZero(p8) == 0:
@@ -124,31 +129,97 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
     shift = max_shift_px * mask.shape[1] / REF_WIDTH
     dx, dy = align_prior(mask, p8, shift, (0.5 * dilate_px, 2.0 * dilate_px))
     p8 = shift_prior(p8, dx, dy)
-    roi = prior_roi(p8, 2 * dilate_px + 16)
+    reach = CROSSING_REACH * dilate_px
+    roi = prior_roi(p8, int(dilate_px + reach) + 16)
     if roi is None:
         return out
-    pr, m, hs = p8[roi], mask[roi], hsv[roi]
-    near = cv2.distanceTransform(cv2.bitwise_not(pr), cv2.DIST_L2, 3)
+    near = np.full(mask.shape, np.inf, np.float32)  # distance to the moved prior (px), inf beyond the ROI
+    near[roi] = cv2.distanceTransform(cv2.bitwise_not(p8[roi]), cv2.DIST_L2, 3)
     region = cv2.compare(near, float(dilate_px), cv2.CMP_LE)
-    cand = cv2.bitwise_and(m, region)
+    cand = mask
     if bg_ratio > 0:
-        kept = colour_veto(hs, cand, pr, cv2.bitwise_not(region), bg_ratio, k_open)
-        changed, cand = kept is not cand, kept
-        if changed and k_close is not None:
-            cand = cv2.bitwise_and(cv2.morphologyEx(cand, cv2.MORPH_CLOSE, k_close), m)
+        cand = mask.copy()
+        m = cv2.bitwise_and(mask[roi], region[roi])
+        kept = colour_veto(hsv[roi], m, p8[roi], cv2.bitwise_not(region[roi]), bg_ratio, k_open)
+        if kept is not m and k_close is not None:
+            kept = cv2.bitwise_and(cv2.morphologyEx(kept, cv2.MORPH_CLOSE, k_close), m)
+        cand[roi] = cv2.bitwise_or(cv2.bitwise_and(mask[roi], cv2.bitwise_not(region[roi])), kept)
     contours, _ = cv2.findContours(cand, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    keep = [c for c in contours if cv2.contourArea(c) >= min_area and _inside(c, cand, pr, min_overlap)]
-    # filled: over a white drape the colour model finds the light metal's outline only
-    cand = cv2.drawContours(np.zeros_like(cand), keep, -1, 255, thickness=cv2.FILLED)
-    out[roi] = cv2.bitwise_and(cand, region)
+    axis = _direction(cv2.findNonZero(p8))
+    for c in contours:
+        if cv2.contourArea(c) < min_area:
+            continue
+        x, y, w, h = cv2.boundingRect(c)
+        box = (slice(y, y + h), slice(x, x + w))
+        blob = cv2.drawContours(np.zeros((h, w), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
+        inside = cv2.countNonZero(cv2.bitwise_and(blob, p8[box]))
+        if inside == 0 or inside < min_overlap * cv2.countNonZero(blob):
+            continue
+        outside = cv2.bitwise_and(blob, cv2.bitwise_not(region[box]))
+        if cv2.countNonZero(outside) > MERGED_SHARE * cv2.countNonZero(blob):
+            blob = cv2.bitwise_and(blob, region[box])
+            blob = cv2.bitwise_and(blob, cv2.bitwise_not(crossing_bands(outside, near[box], reach, axis, min_area)))
+            blob = _pieces_on(blob, p8[box], max(1, min_area // 4))
+        out[box] = cv2.bitwise_or(out[box], blob)
     return out
 
 
-def _inside(contour: np.ndarray, mask: np.ndarray, prior: np.ndarray, min_overlap: float) -> bool:
-    """Whether the blob of `mask` within `contour` lies at least `min_overlap` (and some) inside `prior`."""
-    x, y, w, h = cv2.boundingRect(contour)
-    blob = np.zeros((h, w), np.uint8)
-    cv2.drawContours(blob, [contour], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
-    blob = cv2.bitwise_and(blob, mask[y:y + h, x:x + w])
-    inside = cv2.countNonZero(cv2.bitwise_and(blob, prior[y:y + h, x:x + w]))
-    return inside > 0 and inside >= min_overlap * cv2.countNonZero(blob)
+#: a blob with more than this share of its area farther than dilate_px from the moved prior is the
+#: tool merged with another object
+MERGED_SHARE = 0.2
+#: an object leaving such a blob at more than this angle (degrees) to the prior's axis crosses the
+#: tool (at less it is the tool's own shaft beyond the region)
+CROSSING_ANGLE_DEG = 20.0
+#: the crossing object's band is measured on its pixels up to this many dilate_px beyond the region
+CROSSING_REACH = 2.0
+
+
+def _direction(points: np.ndarray) -> np.ndarray:
+    """(2,) unit direction of the least-squares line through (N, 1, 2) points."""
+    vx, vy, _, _ = cv2.fitLine(points.reshape(-1, 2).astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+    return np.array([vx, vy], np.float64)
+
+
+def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np.ndarray, min_area: int) -> np.ndarray:
+    """The bands of the objects that cross the tool, (h, w) uint8 0/255 over a blob's box.
+
+    outside: (h, w) the blob's pixels beyond the region; near: (h, w) their distance to the moved
+    prior; axis: (2,) the prior's direction. Each piece of `outside` of `min_area` px or more whose
+    direction (its least-squares line) lies more than CROSSING_ANGLE_DEG off the axis is a straight
+    object passing by: its band runs along that direction through the mean of its pixels within
+    `reach` of the region, as wide as those pixels reach from that line (95th percentile, + 2 px).
+    A second instrument's shaft in front of the tool is such a band; so is a retractor."""
+    bands = np.zeros_like(outside)
+    contours, _ = cv2.findContours(outside, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cos_max = np.cos(np.radians(CROSSING_ANGLE_DEG))
+    h, w = outside.shape
+    for c in contours:
+        if cv2.contourArea(c) < min_area:
+            continue
+        x, y, bw, bh = cv2.boundingRect(c)
+        piece = cv2.drawContours(np.zeros((bh, bw), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
+        d = _direction(cv2.findNonZero(piece))
+        if abs(float(d @ axis)) > cos_max:
+            continue
+        close = cv2.findNonZero(cv2.bitwise_and(piece, cv2.compare(near[y:y + bh, x:x + bw], float(reach), cv2.CMP_LE)))
+        if close is None or len(close) < 20:
+            continue
+        pts = close.reshape(-1, 2).astype(np.float64) + (x, y)
+        centre = pts.mean(axis=0)
+        half = float(np.percentile(np.abs((pts[:, 0] - centre[0]) * d[1] - (pts[:, 1] - centre[1]) * d[0]), 95)) + 2.0
+        span = float(h + w)
+        a, b = np.round(centre - span * d).astype(int), np.round(centre + span * d).astype(int)
+        cv2.line(bands, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 255, thickness=max(1, int(round(2 * half))))
+    return bands
+
+
+def _pieces_on(mask: np.ndarray, prior: np.ndarray, min_area: int) -> np.ndarray:
+    """The pieces (outer contours) of a (h, w) uint8 mask that touch the prior and have at least `min_area` px."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    out = np.zeros_like(mask)
+    for c in contours:
+        piece = cv2.drawContours(np.zeros_like(mask), [c], -1, 255, thickness=cv2.FILLED)
+        piece = cv2.bitwise_and(piece, mask)
+        if cv2.countNonZero(piece) >= min_area and cv2.countNonZero(cv2.bitwise_and(piece, prior)) > 0:
+            out = cv2.bitwise_or(out, piece)
+    return out

@@ -7,10 +7,11 @@ the observed pose rendered by the caller (occluders ignored); the tool lies with
 - `hsv` (default, no model): the instrument is grey (dark shaft, light metal), low in saturation.
   The colour model (dvrkds.vision.colour): pixels whose saturation is at most a per-image Otsu
   threshold clamped to [`sat_min`, `sat_max`] and whose chroma is at most `pixel_chroma_max`; when that takes most of the image border, the
-  background is white or grey and the tool is the grey pixels that differ in brightness from it
-  (`grey_bg_*`); an opening and a closing (elliptic kernels); components smaller than
+  background is white or grey and the tool is the grey pixels that differ in brightness from it,
+  the vignette included in the background, their holes filled (`grey_bg_*`); an opening and a closing (elliptic kernels); components smaller than
   `min_area_px` go, and without a prior so do look-alikes measured on real frames: specular
-  highlights (`specular_v`), suture thread (`min_width_px`) and pale tissue (`comp_chroma_max`);
+  highlights (`specular_v`), suture thread (`min_width_px`), pale tissue (`comp_chroma_max`) and
+  the endoscope's dark corners (`vignette_ratio`);
   last the edges are grown to the 50 % chroma edge (`edge_chroma`, `edge_px`). With a prior
   (dvrkds.vision.prior) it is first moved, by up to `prior_max_shift_px`, to where it best matches
   the colour mask (the hand-eye error is mostly a shift); then only what lies within
@@ -35,7 +36,7 @@ import numpy as np
 
 from dvrkds.errors import InputError
 from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, chroma_cap, disk, filter_components, grey_background,
-                                  refine_edges, saturation_mask)
+                                  refine_edges, saturation_mask, unlit_periphery)
 from dvrkds.vision.prior import apply_prior, check_prior
 
 BACKENDS = ("hsv", "sam2", "files")
@@ -51,7 +52,7 @@ class HsvSegmenter:
                  edge_chroma: float = 0.55, edge_px: int = 5, *, grey_bg_border: float = 0.0, grey_bg_contrast: float = 0.0,
                  specular_v: int = 0, min_width_px: int = 0, comp_chroma_max: float = 0.0, pixel_chroma_max: float = 0.0,
                  prior_dilate_px: int = 0, prior_max_shift_px: float = 0.0, prior_min_overlap: float = 0.0,
-                 prior_bg_ratio: float = 0.0) -> None:
+                 prior_bg_ratio: float = 0.0, grey_bg_fill_px: int = 0, vignette_ratio: float = 0.0) -> None:
         if not 0 <= int(sat_min) <= int(sat_max) <= 255:
             raise InputError(f"params.yaml segment: need 0 <= sat_min <= sat_max <= 255, got {sat_min}, {sat_max}")
         self.sat_min, self.sat_max = int(sat_min), int(sat_max)
@@ -64,6 +65,7 @@ class HsvSegmenter:
         self.prior_dilate_px, self.prior_min_overlap = int(prior_dilate_px), float(prior_min_overlap)
         self.prior_bg_ratio, self.prior_max_shift_px = float(prior_bg_ratio), float(prior_max_shift_px)
         self.pixel_chroma_max = float(pixel_chroma_max)
+        self.grey_fill_px, self.vignette_ratio = int(grey_bg_fill_px), float(vignette_ratio)
 
     def segment(self, image: np.ndarray, side: str = "left", pair_index: int = 0,
                 prior: Optional[np.ndarray] = None) -> np.ndarray:
@@ -73,13 +75,14 @@ class HsvSegmenter:
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask, thr = saturation_mask(hsv, self.sat_min, self.sat_max)
         mask = chroma_cap(hsv, mask, self.pixel_chroma_max)
-        mask = grey_background(hsv, mask, *self.grey_bg, thr)
+        mask = grey_background(hsv, mask, *self.grey_bg, thr, _scaled(self.grey_fill_px, image))
         if self.k_open is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.k_open)
         if self.k_close is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self.k_close)
         if p is None:  # the colour model alone: its shape and colour tell tool from look-alikes
-            mask = filter_components(mask, hsv, self.min_area, self.min_width, self.specular_v, self.chroma_max)
+            mask = filter_components(mask, hsv, self.min_area, self.min_width, self.specular_v, self.chroma_max,
+                                     unlit_periphery(hsv, self.vignette_ratio))
         else:  # the prior says which components are the tool
             mask = filter_components(mask, hsv, self.min_area, 0, 0, 0.0)
         if self.edge_chroma > 0 and self.k_edge is not None:
@@ -96,6 +99,11 @@ class HsvSegmenter:
 
     def _refine_edges_full(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
         return _refine_edges_full(hsv, mask, self.edge_chroma, self.k_edge)
+
+
+def _scaled(px: int, image: np.ndarray) -> int:
+    """A size given at 640 px image width, at this image's width."""
+    return int(round(px * image.shape[1] / 640.0))
 
 
 class FileSegmenter:
