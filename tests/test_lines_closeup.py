@@ -140,3 +140,28 @@ def test_with_the_prior_the_convergence_bound_follows_the_expected_edges():
     assert r.valid and max(_err(r.lines, truth)) < 2.0
     with pytest.raises(ValueError, match="expected"):
         shaft_lines(mask, expected=truth[0])
+
+
+def test_a_closeup_edge_ragged_near_the_image_frame_still_gives_the_lines():
+    """Within 50 px of the frame a close-up's edge is ragged (a vignette darkens the shaft there,
+    motion blurs it): its run from the border broke into pieces and no lines were found, with or
+    without the prior. The smoothed-mask pass joins them."""
+    calm, truth = _draw("640x480", *CLOSEUP, rag=0.5)
+    rough, _ = _draw("640x480", *CLOSEUP, rag=4.0)
+    H, W = calm.shape
+    yy, xx = np.mgrid[0:H, 0:W]
+    mask = np.where((yy >= H - 50) | (xx < 50) | (yy < 50) | (xx >= W - 50), rough, calm)
+    for expected in (None, truth):
+        r = shaft_lines(mask, expected=expected)
+        assert r.valid
+        da, dr = _err(r.lines, truth)
+        assert da < 0.5 and dr < 2.0
+
+
+def test_with_the_prior_the_reach_grows_with_the_shaft_width():
+    """The hand-eye error in pixels grows as the tool nears the camera, as the shaft's width does: a
+    close-up's expected edges 120 px off (1.5 shaft widths) were out of the fixed 100 px reach."""
+    mask, truth = _draw("640x480", *CLOSEUP)
+    r = shaft_lines(mask, expected=truth + [[0.0, 120.0], [0.0, 120.0]])
+    assert r.valid and max(_err(r.lines, truth)) < 2.0
+    assert not shaft_lines(mask, expected=truth + [[0.0, 300.0], [0.0, 300.0]]).valid
