@@ -26,9 +26,10 @@ rectify:
   interpolation: linear # cv2.remap: linear | nearest | cubic | area
 segment:
   backend: hsv          # hsv | sam2 | files
-  prior: false          # true: segment with the kinematic prior, the silhouette of theta_obs (the labels stage's)
+  prior: true           # true: segment with the kinematic prior, the silhouette of theta_obs (the labels stage's)
   sam2_checkpoint: ""   # sam2: path of a SAM 2 checkpoint (needs the sam2 package)
   masks_dir: ""         # files: <masks_dir>/<trajectory>/<left|right>/<pair_index:06d>.png
+  max_width: 960        # hsv: wider images are segmented at 1/k size (k: the smallest integer within this; 0: full size), the mask brought back: HD at SD's cost
   sat_min: 40           # hsv: per-image Otsu saturation threshold, clamped to [sat_min, sat_max]
   sat_max: 120
   open_px: 5            # hsv: opening / closing kernel sizes (px)
@@ -53,7 +54,7 @@ features:
   canny_high: 150
   hough_threshold: 20   # HoughLines votes (1 px, 1 deg cells); candidates are then refined by least squares
   min_likelihood: 0.6   # DeepLabCut keypoints below this likelihood get confidence 0
-  prior: false          # true: the shaft of theta_obs (labels) guides the lines: its edges' convergence bounds theirs
+  prior: true           # true: the shaft of theta_obs (labels) guides the lines: its edges' convergence bounds theirs
   prior_offset_px: 100  # prior: candidate lines farther than this (px at 640 px width) from theta_obs's are not the shaft
 labels:
   max_dropout_s: 0.25        # a frame whose tracker gap (any marker) is longer than this gets gt_valid false

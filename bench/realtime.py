@@ -48,8 +48,9 @@ from dvrkds.stages import features, segment
 
 ROOT = Path(__file__).resolve().parents[1]
 SIDES = ("left", "right")
-#: lines includes the mask's resizing to the model's size; render theta_obs: the observation from the joints and its rendering
-STEPS = ("decode", "rectify", "segment", "lines", "render theta_obs", "network")
+#: priors: the observation from the joints, its silhouette and shaft edges at full size (segment.prior, features.prior);
+#: lines includes the mask's resizing to the model's size; render theta_obs: its rendering at the model's size
+STEPS = ("decode", "rectify", "priors", "segment", "lines", "render theta_obs", "network")
 
 
 def recording(tmp: Path) -> tuple[Path, Path]:
@@ -122,12 +123,16 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             b = time.perf_counter()
             rect = [cv2.remap(im, *c.maps[s], c.interp, borderMode=cv2.BORDER_CONSTANT) for im, s in zip(imgs, SIDES)]
             cc = time.perf_counter()
-            masks = [c.segmenter.segment(im, s, 0) for im, s in zip(rect, SIDES)]
-            d = time.perf_counter()
-            feats = PairFeatures.of(*(side_features(im, s, _Fixed(masks), c.hough, 0, size) for im, s in zip(rect, SIDES)))
-            e = time.perf_counter()
             q = c.joints_at(stamp)
             _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], c.registration)
+            g_all = c.guides(theta_obs[0])
+            guides = {s: g_all.get(s, (None, None)) for s in SIDES}
+            pr = time.perf_counter()
+            masks = [c.segmenter.segment(im, s, 0, prior=guides[s][0]) for im, s in zip(rect, SIDES)]
+            d = time.perf_counter()
+            feats = PairFeatures.of(*(side_features(im, s, _Fixed(masks), c.hough, 0, size, None, guides[s][1])
+                                      for im, s in zip(rect, SIDES)))
+            e = time.perf_counter()
             batch = pair_batch(feats, np.full((2, 6, 2), np.nan), np.zeros((2, 6)), theta_obs[0], c.camera, *size)
             obs = observed_render(batch, sides, 1.0)
             f = time.perf_counter()
@@ -141,7 +146,7 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             out["cpu"].append(cpu1 - cpu0)
             out["serial"].append(t2 - t1)
             out["serial_cpu"].append(cpu2 - cpu1)
-            for s, dt in zip(STEPS, (b - a, cc - b, d - cc, e - d, f - e, g - f)):
+            for s, dt in zip(STEPS, (b - a, cc - b, pr - cc, d - pr, e - d, f - e, g - f)):
                 out["steps"][s].append(dt)
             out["net"].append(g - f)
     return {k: ({s: np.array(x) for s, x in v.items()} if isinstance(v, dict) else np.array(v)) for k, v in out.items()}
@@ -153,7 +158,7 @@ class _Fixed:
     def __init__(self, masks: list) -> None:
         self.masks = dict(zip(SIDES, masks))
 
-    def segment(self, image, side, pair_index=0):
+    def segment(self, image, side, pair_index=0, prior=None):
         return self.masks[side]
 
 
@@ -189,7 +194,8 @@ def main() -> None:
         params = load_yaml(ROOT / "params.yaml")
         configured = dict(params["train"]["model"], use_keypoints=False)
         seg, feat = segment.Settings.from_params(Section(params, "")), features.Settings.from_params(Section(params, ""))
-        pipeline = dict(segment=dict(backend=seg.backend, **seg.options("")), hough=feat.hough())  # as `dvrkds correct` does
+        pipeline = dict(segment=dict(backend=seg.backend, **seg.options("")), hough=feat.hough(),  # as `dvrkds correct` does
+                        segment_prior=seg.prior, lines_prior=feat.prior)
         print(f"{args.threads} intra-op thread(s); {args.frames} frames; model {configured}")
         # the model's input keeps the camera's aspect ratio: 96x72 for 4:3, 120x96 for 5:4 (timing needs no training)
         for label, size, target, model_size in (("640x480", None, 1e3 / 30, None), ("1280x1024", (1280, 1024), 40.0, (120, 96))):

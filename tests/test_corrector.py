@@ -95,8 +95,9 @@ def _as_the_pipeline(ws: Path, folder: Path, **kw) -> Corrector:
 
     params = Section(load_yaml(ws / "params.yaml"), "")
     seg = segment.Settings.from_params(params)
+    feat = features.Settings.from_params(params)
     return Corrector(folder, ws / "calib/seen", segment=dict(backend=seg.backend, **seg.options(TRAJ)),
-                     hough=features.Settings.from_params(params).hough(), **kw)
+                     hough=feat.hough(), segment_prior=seg.prior, lines_prior=feat.prior, **kw)
 
 
 @pytest.mark.parametrize("parallel", [True, False])

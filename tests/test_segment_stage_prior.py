@@ -55,7 +55,7 @@ def test_the_lines_prior_comes_from_the_labels_and_a_far_shaft_rejects_every_lin
     settings = dataclasses.replace(stage_settings("features"), prior=True)
     args = (interim / "sync" / name, interim / "segment" / name, calib)
     qc = features_trajectory(*args, tmp_path / "with", {}, settings, interim / "labels" / name)
-    free = features_trajectory(*args, tmp_path / "free", {}, stage_settings("features"), None)
+    free = features_trajectory(*args, tmp_path / "free", {}, dataclasses.replace(settings, prior=False), None)
     assert qc["prior"] and qc["pairs_with_prior"] == qc["pairs"] > 0
     assert qc["lines_valid"]["left"] >= 0.9 * free["lines_valid"]["left"] > 0
     moved = tmp_path / "moved_labels"

@@ -249,7 +249,7 @@ def test_segment_stage_files_backend_keys_masks_by_pair_index(tmp_path):
             m = np.zeros((24, 32), np.uint8)
             m[:2 + p, :2 + p] = 255
             cv2.imwrite(str(tmp_path / "masks/traj" / side / f"{p:06d}.png"), m)
-    settings = replace(stage_settings("segment"), backend="files", masks_dir=str(tmp_path / "masks"))
+    settings = replace(stage_settings("segment"), backend="files", masks_dir=str(tmp_path / "masks"), prior=False)
     qc = segment_trajectory(tmp_path / "rect", None, tmp_path / "out", "traj", settings)
     t = pq.read_table(tmp_path / "out/masks.parquet")
     assert t.column("pair_index").to_pylist() == pairs and qc["pairs"] == 3

@@ -289,7 +289,8 @@ def correct(
     corrector = Corrector(model if model.is_absolute() else root / model, calib_dir,
                           segment=None if seg is None else dict(backend=seg.backend, **seg.options(record.get("trajectory", ""))),
                           hough=None if feat is None else feat.hough(), lag_ms=lag_ms,
-                          T_ecm_psm=_suj_base_to_base(root, calib_dir, record, bag))
+                          T_ecm_psm=_suj_base_to_base(root, calib_dir, record, bag),
+                          segment_prior=bool(seg and seg.prior), lines_prior=bool(feat and feat.prior))
     files = {s: p for s, p in (("left", keypoints_left), ("right", keypoints_right)) if p is not None}
     if not files and record.get("keypoints"):
         files = features.keypoint_files(record, root / RAW_DIR, record["trajectory"])

@@ -26,16 +26,18 @@ import torch
 from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.frame import PairFeatures, SideFeatures, pair_batch, side_features
+from dvrkds.correction.frame import SIDES, PairFeatures, SideFeatures, pair_batch, side_features
 from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
-from dvrkds.kinematics.parametrization import theta_to_eef
+from dvrkds.kinematics.parametrization import theta_to_eef, theta_to_frames
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
+from dvrkds.render.tool_render import hard_masks
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
+from dvrkds.tool import shaft_lines as projected_lines
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
 
 #: params.yaml's defaults of segment (hsv) and features (Hough), for a Corrector used without a workspace
@@ -90,12 +92,15 @@ class Corrector:
     predictor holds per-image state; rendering theta_obs in a third thread gained nothing: its small
     torch calls hold the GIL). `close()` (or a `with` block) stops the worker.
     T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
-    says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`)."""
+    says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`).
+    segment_prior, lines_prior: as params.yaml's segment.prior and features.prior, the silhouette
+    of theta_obs guides the segmentation and its projected shaft the lines."""
 
     def __init__(self, model_dir: Path | str, calib_dir: Path | str, segment: dict[str, Any] | None = None,
                  hough: dict[str, Any] | None = None, lag_ms: float = 0.0, max_gap_s: float = 0.05,
                  interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None,
-                 parallel: bool = True, T_ecm_psm: np.ndarray | None = None) -> None:
+                 parallel: bool = True, T_ecm_psm: np.ndarray | None = None, segment_prior: bool = False,
+                 lines_prior: bool = False) -> None:
         calib_dir = Path(calib_dir)
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
@@ -127,6 +132,7 @@ class Corrector:
             torch.set_num_threads(threads)
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
+        self.segment_prior, self.lines_prior = bool(segment_prior), bool(lines_prior)
 
     def close(self) -> None:
         """Stops the worker thread (`parallel`); the Corrector still works after, on one thread."""
@@ -186,19 +192,35 @@ class Corrector:
         """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps."""
         return self._rectified(left, "left"), self._rectified(right, "right")
 
-    def _side(self, data, side: str, rectified: bool) -> SideFeatures:
+    def _side(self, data, side: str, rectified: bool, guide: tuple | None = None) -> SideFeatures:
         """One image's chain: (decode and rectify unless `rectified`,) segment, shaft lines, the mask
-        at the model's size."""
+        at the model's size; guide: (prior mask or None, expected lines or None) of this side."""
         img = data if rectified else self._rectified(data, side)
-        return side_features(img, side, self.segmenter, self.hough, 0, self.size)
+        prior, expected = guide if guide is not None else (None, None)
+        return side_features(img, side, self.segmenter, self.hough, 0, self.size, prior, expected)
 
-    def features(self, left, right, rectified: bool = False) -> PairFeatures:
-        """Both images' chains (`_side`), the right one in the worker thread when `parallel`."""
+    def guides(self, theta_obs: np.ndarray) -> dict[str, tuple]:
+        """{side: (silhouette (H, W) uint8 or None, shaft edges (2, 2) or None)} of theta_obs (10,),
+        as the segment stage (segment_prior) and the features stage (lines_prior) compute them."""
+        if not (self.segment_prior or self.lines_prior):
+            return {}
+        frames = theta_to_frames(torch.as_tensor(np.asarray(theta_obs, np.float64)[None]), self.tool)
+        masks = hard_masks(frames, self.camera)[0] if self.segment_prior else (None, None)
+        lines = np.stack([projected_lines(frames, self.camera, s)[0].numpy() for s in SIDES]) if self.lines_prior else None
+        if lines is not None and not np.isfinite(lines).all():
+            lines = None  # as the features stage: no expected edges for the pair
+        return {side: (masks[k], None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
+
+    def features(self, left, right, rectified: bool = False, guides: dict[str, tuple] | None = None) -> PairFeatures:
+        """Both images' chains (`_side`), the right one in the worker thread when `parallel`;
+        guides: `guides(theta_obs)`, or None without priors."""
+        g = guides or {}
         if self.pool is None:
-            return PairFeatures.of(self._side(left, "left", rectified), self._side(right, "right", rectified))
-        right_f = self.pool.submit(self._side, right, "right", rectified)
+            return PairFeatures.of(self._side(left, "left", rectified, g.get("left")),
+                                   self._side(right, "right", rectified, g.get("right")))
+        right_f = self.pool.submit(self._side, right, "right", rectified, g.get("right"))
         try:
-            left_f = self._side(left, "left", rectified)
+            left_f = self._side(left, "left", rectified, g.get("left"))
         except BaseException:
             wait([right_f])  # the worker is free again for the next frame; the left image's error first
             raise
@@ -234,10 +256,10 @@ class Corrector:
         joints = self.joints_at(stamp_ns)
         if joints is None:
             return None
-        feats = self.features(left, right, rectified)  # a bad image's error first
-        kp, conf = self._keypoints(keypoints)
         psm, jaw, ecm = joints
         _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
+        feats = self.features(left, right, rectified, self.guides(theta_obs[0]))  # a bad image's error first
+        kp, conf = self._keypoints(keypoints)
         batch = pair_batch(feats, kp, conf, theta_obs[0], self.camera, *self.size)
         with torch.no_grad():
             theta = predict(self.model, batch).double()

@@ -50,12 +50,15 @@ class PairFeatures:
 
 
 def side_features(image: np.ndarray, side: str, segmenter: Any, hough: dict[str, Any], pair_index: int = 0,
-                  size: tuple[int, int] | None = None) -> SideFeatures:
+                  size: tuple[int, int] | None = None, prior: np.ndarray | None = None,
+                  expected: np.ndarray | None = None) -> SideFeatures:
     """Segment one rectified BGR image (H, W, 3) and find its shaft lines, as the segment and
-    features stages do (`segmenter.segment`, `shaft_lines(mask, **hough)`); size: (width, height)
-    to area-resize the mask to as well (`resize_mask`)."""
-    m = segmenter.segment(image, side, int(pair_index))
-    r = shaft_lines(m, **hough)
+    features stages do (`segmenter.segment(..., prior=prior)`, `shaft_lines(mask, **hough,
+    expected=expected)`); prior: (H, W) uint8, the silhouette of theta_obs (segment.prior);
+    expected: (2, 2) its projected shaft edges (features.prior); size: (width, height) to
+    area-resize the mask to as well (`resize_mask`)."""
+    m = segmenter.segment(image, side, int(pair_index), prior=prior)
+    r = shaft_lines(m, **hough, expected=expected)
     small = None if size is None else resize_mask(m, *size)
     return SideFeatures(m, np.asarray(r.lines, np.float64).reshape(2, 2), bool(r.valid), small)
 

@@ -34,7 +34,7 @@ MASK_SCHEMA = pa.schema([("pair_index", pa.int32()), ("mask_left", pa.binary()),
 _SEGMENTERS: dict[str, Any] = {}  # per worker process, by back-end configuration
 HSV_KEYS = ("sat_min", "sat_max", "open_px", "close_px", "min_area_px", "edge_chroma", "edge_px", "grey_bg_border",
             "grey_bg_contrast", "specular_v", "min_width_px", "comp_chroma_max", "pixel_chroma_max", "prior_dilate_px",
-            "prior_max_shift_px", "prior_min_overlap", "prior_bg_ratio", "grey_bg_fill_px", "vignette_ratio")
+            "prior_max_shift_px", "prior_min_overlap", "prior_bg_ratio", "grey_bg_fill_px", "vignette_ratio", "max_width")
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,7 @@ class Settings:
     prior_bg_ratio: float
     grey_bg_fill_px: int
     vignette_ratio: float
+    max_width: int
     prior: bool  # segment with the rendered theta_obs silhouette (the stage's, not the segmenter's option)
 
     @classmethod
@@ -81,7 +82,7 @@ class Settings:
                   prior_max_shift_px=p.number("prior_max_shift_px", minimum=0),
                   prior_min_overlap=p.number("prior_min_overlap", minimum=0), prior_bg_ratio=p.number("prior_bg_ratio", minimum=0),
                   grey_bg_fill_px=p.integer("grey_bg_fill_px", minimum=0), vignette_ratio=p.number("vignette_ratio", minimum=0),
-                  prior=p.boolean("prior"))
+                  max_width=p.integer("max_width", minimum=0), prior=p.boolean("prior"))
         if not out.sat_min <= out.sat_max <= 255:
             raise InputError(f"params.yaml: segment.sat_min, sat_max: need 0 <= sat_min <= sat_max <= 255, got {out.sat_min}, {out.sat_max}")
         if out.backend == "files" and not out.masks_dir:

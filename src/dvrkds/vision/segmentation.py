@@ -52,7 +52,8 @@ class HsvSegmenter:
                  edge_chroma: float = 0.55, edge_px: int = 5, *, grey_bg_border: float = 0.0, grey_bg_contrast: float = 0.0,
                  specular_v: int = 0, min_width_px: int = 0, comp_chroma_max: float = 0.0, pixel_chroma_max: float = 0.0,
                  prior_dilate_px: int = 0, prior_max_shift_px: float = 0.0, prior_min_overlap: float = 0.0,
-                 prior_bg_ratio: float = 0.0, grey_bg_fill_px: int = 0, vignette_ratio: float = 0.0) -> None:
+                 prior_bg_ratio: float = 0.0, grey_bg_fill_px: int = 0, vignette_ratio: float = 0.0,
+                 max_width: int = 0) -> None:
         if not 0 <= int(sat_min) <= int(sat_max) <= 255:
             raise InputError(f"params.yaml segment: need 0 <= sat_min <= sat_max <= 255, got {sat_min}, {sat_max}")
         self.sat_min, self.sat_max = int(sat_min), int(sat_max)
@@ -66,12 +67,26 @@ class HsvSegmenter:
         self.prior_bg_ratio, self.prior_max_shift_px = float(prior_bg_ratio), float(prior_max_shift_px)
         self.pixel_chroma_max = float(pixel_chroma_max)
         self.grey_fill_px, self.vignette_ratio = int(grey_bg_fill_px), float(vignette_ratio)
+        self.max_width = int(max_width)
 
     def segment(self, image: np.ndarray, side: str = "left", pair_index: int = 0,
                 prior: Optional[np.ndarray] = None) -> np.ndarray:
         """(H, W, 3) BGR -> (H, W) uint8 0/255 tool mask; `prior`: (H, W) mask of where the tool
-        should be (the silhouette of the observed pose; non-zero = tool), or None."""
+        should be (the silhouette of the observed pose; non-zero = tool), or None. An image wider
+        than `max_width` (0: no limit) is segmented at 1/k of its size (k the smallest integer that
+        brings it within) and the mask brought back to full size (linear, thresholded at half)."""
         p = None if prior is None else check_prior(prior, image)
+        k = -(-image.shape[1] // self.max_width) if self.max_width > 0 else 1
+        if k > 1:
+            H, W = image.shape[:2]
+            small = (max(1, W // k), max(1, H // k))
+            sp = None if p is None else cv2.resize(p.astype(np.uint8) * 255, small, interpolation=cv2.INTER_AREA)
+            m = self._segment(cv2.resize(image, small, interpolation=cv2.INTER_AREA), None if sp is None else sp >= 128)
+            return cv2.compare(cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR), 127, cv2.CMP_GT)
+        return self._segment(image, p)
+
+    def _segment(self, image: np.ndarray, p: Optional[np.ndarray]) -> np.ndarray:
+        """`segment` at the image's own size; p: the prior as a bool mask, or None."""
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask, thr = saturation_mask(hsv, self.sat_min, self.sat_max)
         mask = chroma_cap(hsv, mask, self.pixel_chroma_max)
