@@ -1,6 +1,6 @@
 """Real-time correction: the per-frame latency from two compressed JPEGs plus joints to the corrected
 pose (`dvrkds.correction.Corrector.step`, batch 1, frames one at a time in recording order), with the
-share of each step (decode, rectify, segment, lines, render theta_obs, network), mean and p95, beside
+share of each step (decode, rectify, priors, segment, lines, render theta_obs, network), mean and p95, beside
 the network alone; at 640x480 (a simulated recording) and 1280x1024 (its images upscaled, its
 calibration scaled).
 
@@ -42,9 +42,7 @@ from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.training import network_references, observed_render, sides_of
 from dvrkds.files import load_yaml
 from dvrkds.labels.observation import observed_pose
-from dvrkds.params import Section
 from dvrkds.sim.campaign import CampaignConfig, simulate_campaign
-from dvrkds.stages import features, segment
 
 ROOT = Path(__file__).resolve().parents[1]
 SIDES = ("left", "right")
@@ -193,9 +191,6 @@ def main() -> None:
         torch.manual_seed(0)
         params = load_yaml(ROOT / "params.yaml")
         configured = dict(params["train"]["model"], use_keypoints=False)
-        seg, feat = segment.Settings.from_params(Section(params, "")), features.Settings.from_params(Section(params, ""))
-        pipeline = dict(segment=dict(backend=seg.backend, **seg.options("")), hough=feat.hough(),  # as `dvrkds correct` does
-                        segment_prior=seg.prior, lines_prior=feat.prior)
         print(f"{args.threads} intra-op thread(s); {args.frames} frames; model {configured}")
         # the model's input keeps the camera's aspect ratio: 96x72 for 4:3, 120x96 for 5:4 (timing needs no training)
         for label, size, target, model_size in (("640x480", None, 1e3 / 30, None), ("1280x1024", (1280, 1024), 40.0, (120, 96))):
@@ -203,7 +198,7 @@ def main() -> None:
                                         dict(configured, image_width=model_size[0], image_height=model_size[1]))
             model_dir = save_model(CorrectionNet(cfg).eval(), tmp / f"model_{label}")
             cdir = calib if size is None else scaled_calibration(calib, tmp / "calib/hd", *size)
-            c, one = (Corrector(model_dir, cdir, parallel=p, **pipeline) for p in (True, False))
+            c, one = (Corrector.from_params(model_dir, cdir, ROOT / "params.yaml", parallel=p) for p in (True, False))
             label = f"{label} (model input {cfg.image_width}x{cfg.image_height})"
             base = read_ros_stereo(calib)
             scale = None if size is None else (size[0] / base.width, size[1] / base.height)

@@ -89,15 +89,7 @@ def evaluated(workspace):
 
 def _as_the_pipeline(ws: Path, folder: Path, **kw) -> Corrector:
     """A Corrector with the workspace's segment and features settings, as `dvrkds correct` makes it."""
-    from dvrkds.files import load_yaml
-    from dvrkds.params import Section
-    from dvrkds.stages import features, segment
-
-    params = Section(load_yaml(ws / "params.yaml"), "")
-    seg = segment.Settings.from_params(params)
-    feat = features.Settings.from_params(params)
-    return Corrector(folder, ws / "calib/seen", segment=dict(backend=seg.backend, **seg.options(TRAJ)),
-                     hough=feat.hough(), segment_prior=seg.prior, lines_prior=feat.prior, **kw)
+    return Corrector.from_params(folder, ws / "calib/seen", ws / "params.yaml", TRAJ, **kw)
 
 
 @pytest.mark.parametrize("parallel", [True, False])

@@ -260,7 +260,7 @@ def correct(
     from dvrkds.errors import InputError
     from dvrkds.files import load_yaml
     from dvrkds.params import Section
-    from dvrkds.stages import features, segment
+    from dvrkds.stages import features
 
     root = find_workspace(explicit=workspace)
     record: dict = {}
@@ -283,14 +283,14 @@ def correct(
     calib_dir = root / "calib" / calib_name
     if not calib_dir.is_dir():
         raise InputError(f"calib/{calib_name}: no such calibration set; give --calibration with one of calib/")
-    params = Section(load_yaml(root / "params.yaml"), "") if (root / "params.yaml").is_file() else None
-    seg = segment.Settings.from_params(params).at_root(root) if params else None
-    feat = features.Settings.from_params(params) if params else None
-    corrector = Corrector(model if model.is_absolute() else root / model, calib_dir,
-                          segment=None if seg is None else dict(backend=seg.backend, **seg.options(record.get("trajectory", ""))),
-                          hough=None if feat is None else feat.hough(), lag_ms=lag_ms,
-                          T_ecm_psm=_suj_base_to_base(root, calib_dir, record, bag),
-                          segment_prior=bool(seg and seg.prior), lines_prior=bool(feat and feat.prior))
+    model_dir = model if model.is_absolute() else root / model
+    kw = dict(lag_ms=lag_ms, T_ecm_psm=_suj_base_to_base(root, calib_dir, record, bag))
+    feat = None
+    if (root / "params.yaml").is_file():
+        feat = features.Settings.from_params(Section(load_yaml(root / "params.yaml"), ""))
+        corrector = Corrector.from_params(model_dir, calib_dir, root / "params.yaml", record.get("trajectory", ""), **kw)
+    else:
+        corrector = Corrector(model_dir, calib_dir, **kw)
     files = {s: p for s, p in (("left", keypoints_left), ("right", keypoints_right)) if p is not None}
     if not files and record.get("keypoints"):
         files = features.keypoint_files(record, root / RAW_DIR, record["trajectory"])

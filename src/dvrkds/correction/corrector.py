@@ -1,7 +1,7 @@
 """Live pose correction: `Corrector` runs the pipeline's per-frame chain (rectify, segment, shaft
 lines, observation from the measured joints, the network) on one stereo pair at a time.
 
-    c = Corrector("data/models/finetuned", "calib/seen")
+    c = Corrector.from_params("data/models/finetuned", "calib/seen", "params.yaml")
     c.push_joints(stamp_ns, psm_q, jaw, ecm_q)      # at the joints' rate (a short buffer)
     pose = c.step(left_jpeg, right_jpeg, stamp_ns)  # per stereo pair -> CorrectedPose
 
@@ -133,6 +133,21 @@ class Corrector:
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
         self.segment_prior, self.lines_prior = bool(segment_prior), bool(lines_prior)
+
+    @classmethod
+    def from_params(cls, model_dir: Path | str, calib_dir: Path | str, params_path: Path | str, trajectory: str = "",
+                    **kw: Any) -> "Corrector":
+        """A Corrector with a workspace's params.yaml `segment` and `features` settings (back-end,
+        colour model, priors, Hough), as `dvrkds correct` makes it; kw: the other arguments."""
+        from dvrkds.files import load_yaml
+        from dvrkds.params import Section
+        from dvrkds.stages import features, segment
+
+        params = Section(load_yaml(Path(params_path)), "")
+        seg = segment.Settings.from_params(params).at_root(Path(params_path).parent)
+        feat = features.Settings.from_params(params)
+        return cls(model_dir, calib_dir, segment=dict(backend=seg.backend, **seg.options(trajectory)), hough=feat.hough(),
+                   segment_prior=seg.prior, lines_prior=feat.prior, **kw)
 
     def close(self) -> None:
         """Stops the worker thread (`parallel`); the Corrector still works after, on one thread."""
