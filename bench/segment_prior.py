@@ -9,8 +9,11 @@ left image is segmented by params.yaml's back-end without a prior and with the p
 passes under `segment.prior`: the silhouette of the pair's theta_obs (measured joints, nominal
 registration: off by the simulated hand-eye error), rasterised in the rectified camera. Printed: the mean
 IoU with the truth mask per trajectory, without a prior (also on the frames without a second instrument)
-and with it, and the time per image of each. Targets: with prior >= 0.90 per scenario; without prior
->= 0.85 on frames without a second instrument; the prior's time <= 1.5x. truth.parquet is read here only.
+and with it, and the time per image of each, alone and with the shaft lines (`shaft_lines`, with the
+prior: the projected shaft of theta_obs as the features stage passes it). Targets: with prior >= 0.90
+per scenario; without prior >= 0.85 on frames without a second instrument; segment + lines with the
+priors <= 1.5x of an earlier version's without (run this script with that version's src on
+PYTHONPATH for it). truth.parquet is read here only.
 """
 
 from __future__ import annotations
@@ -30,7 +33,10 @@ import yaml
 
 from dvrkds.files import load_yaml
 from dvrkds.params import Section
+from dvrkds.camera import read_ros_stereo
+from dvrkds.stages import features
 from dvrkds.stages.segment import Settings, prior_inputs, rendered_priors
+from dvrkds.vision.lines import shaft_lines
 from dvrkds.vision.segmentation import make_segmenter
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,9 +63,11 @@ def main() -> None:
     ap.add_argument("-j", "--jobs", type=int, default=2)
     args = ap.parse_args()
     ws = args.workspace or _workspace(Path(tempfile.mkdtemp(prefix="dvrkds-bench-prior-")) / "ws", args.seed, args.duration, args.jobs)
-    settings = Settings.from_params(Section(load_yaml(ROOT / "params.yaml"), ""))
+    params = Section(load_yaml(ROOT / "params.yaml"), "")
+    settings, hough = Settings.from_params(params), features.Settings.from_params(params).hough()
     cv2.setNumThreads(1)
-    print(f"{'trajectory':18s} {'no prior':>8s} {'(no 2nd tool)':>13s} {'prior':>6s} {'ms/image':>9s} {'prior ms':>9s}")
+    print(f"{'trajectory':18s} {'no prior':>8s} {'(no 2nd tool)':>13s} {'prior':>6s} {'ms/image':>9s} {'prior ms':>9s}"
+          f" {'+lines ms':>9s} {'prior +lines':>12s}")
     for rec in yaml.safe_load((ws / "data/raw/manifest.yaml").read_text())["trajectories"]:
         name = rec["trajectory"]
         rect, labels = ws / "data/interim/rectify" / name, ws / "data/interim/labels" / name
@@ -70,16 +78,22 @@ def main() -> None:
         truth = pq.read_table(ws / "data/raw" / rec["truth"]).to_pandas().set_index("stamp_ns")
         pairs = [int(p) for p in list(imgs.index)[:: args.every]]
         priors = rendered_priors(camera, thetas, tool, pairs)
+        expected = features.expected_lines(labels, read_ros_stereo(ws / "calib" / rec["calibration"]).to_stereo_camera())
         iou = {"none": [], "none_single": [], "prior": []}
-        spent = {"none": 0.0, "prior": 0.0}
+        spent = {"none": 0.0, "prior": 0.0, "none_lines": 0.0, "prior_lines": 0.0}
         for p in pairs:
             img = cv2.imdecode(np.frombuffer(imgs.loc[p, "image_left"], np.uint8), cv2.IMREAD_COLOR)
             row = truth.loc[stamps.loc[p]]
             tm = cv2.imdecode(np.frombuffer(row["mask_left_true"], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
             for key, prior in (("none", None), ("prior", priors[p][0] if p in priors else None)):
                 t0 = time.perf_counter()
-                m = (seg.segment(img, "left", p) if prior is None else seg.segment(img, "left", p, prior=prior)) > 0
-                spent[key] += time.perf_counter() - t0
+                m8 = seg.segment(img, "left", p) if prior is None else seg.segment(img, "left", p, prior=prior)
+                t1 = time.perf_counter()
+                e = expected.get(p) if key == "prior" else None
+                shaft_lines(m8, **hough, expected=None if e is None else e[0])
+                spent[key] += t1 - t0
+                spent[key + "_lines"] += time.perf_counter() - t0
+                m = m8 > 0
                 score = float((m & tm).sum() / max((m | tm).sum(), 1))
                 iou[key].append(score)
                 if key == "none" and not bool(row.get("second_tool_in_view", False)):
@@ -87,7 +101,8 @@ def main() -> None:
         mean = {k: (float(np.mean(v)) if v else float("nan")) for k, v in iou.items()}
         n = len(pairs)
         print(f"{name:18s} {mean['none']:8.3f} {mean['none_single']:13.3f} {mean['prior']:6.3f} "
-              f"{1000 * spent['none'] / n:9.1f} {1000 * spent['prior'] / n:9.1f}")
+              f"{1000 * spent['none'] / n:9.1f} {1000 * spent['prior'] / n:9.1f} {1000 * spent['none_lines'] / n:9.1f} "
+              f"{1000 * spent['prior_lines'] / n:12.1f}")
     print(f"workspace: {ws}", file=sys.stderr)
 
 
