@@ -42,6 +42,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from dvrkds.vision.line_prior import PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, same_branch, separation
+
 
 @dataclass(frozen=True)
 class ShaftLines:
@@ -69,41 +71,6 @@ class _Px:
     def of(cls, shape: tuple[int, ...], min_run_px: int, min_separation_px: float) -> "_Px":
         s = math.hypot(shape[0], shape[1]) / REFERENCE_DIAGONAL
         return cls(s, max(1.0, s), max(2, int(round(min_run_px * s))), min_separation_px * s)
-
-
-@dataclass(frozen=True)
-class _Prior:
-    """The expected edges (2, 2) (theta, rho) and how far a found edge may lie from its own:
-    `angle` (rad) and `offset` (px, measured where the found edge has its edge pixels)."""
-
-    lines: np.ndarray
-    angle: float
-    offset: float
-
-    def gaps(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
-        """(2, 2): per expected edge, |angle difference| (rad) and |offset| (px) at point p."""
-        out = np.empty((2, 2))
-        for i, (te, re) in enumerate(self.lines):
-            tb, rb = _same_branch(theta, rho, float(te))
-            out[i] = abs(tb - te), abs(_offset(p, tb, rb) - _offset(p, float(te), float(re)))
-        return out
-
-    def near(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
-        """(2,) whether the line lies near each expected edge."""
-        g = self.gaps(theta, rho, p)
-        return (g[:, 0] <= self.angle) & (g[:, 1] <= self.offset)
-
-    def pair_fits(self, l1: tuple[float, float], l2: tuple[float, float], p: np.ndarray) -> bool:
-        """Whether edge 1 and edge 2 lie near the two expected edges, one each, edge 2 on the
-        side of edge 1 that its expected edge is (a hand-eye error moves both edges together)."""
-        side = _offset(p, *_same_branch(l2[0], l2[1], l1[0])) - _offset(p, *l1)
-        n1, n2 = self.near(*l1, p), self.near(*l2, p)
-        for a, b in ((0, 1), (1, 0)):
-            ta, ra = self.lines[a]
-            tb, rb = _same_branch(float(self.lines[b, 0]), float(self.lines[b, 1]), float(ta))
-            if n1[a] and n2[b] and (_offset(p, tb, rb) - _offset(p, float(ta), float(ra))) * side > 0:
-                return True
-        return False
 
 
 def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, on_border: np.ndarray, dist: float,
@@ -177,15 +144,6 @@ def _grow_fit(run: np.ndarray, min_points: int, step_px: float, look: int,
         k = max(min_points, k - max(look, int(trim * k)))
     th, rh = _fit(run[:k])
     return run[:k], th, rh
-
-
-def _same_branch(theta: float, rho: float, ref_theta: float) -> tuple[float, float]:
-    """(theta, rho) expressed with the theta branch nearest ref_theta (may leave [0, pi))."""
-    if theta - ref_theta > math.pi / 2:
-        return theta - math.pi, -rho
-    if ref_theta - theta > math.pi / 2:
-        return theta + math.pi, -rho
-    return theta, rho
 
 
 #: margin (px) kept around the mask's box for Canny: its 3x3 Sobel and non-maximum suppression look
@@ -262,6 +220,7 @@ class _BorderRuns:
         self.bound = (self.dist < 2.5 * px.noise).sum(axis=0) if len(cand) else np.zeros(0, int)
         self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
         self._runs: dict[int, np.ndarray | None] = {}
+        self._fits: dict[tuple, tuple[np.ndarray, float, float]] = {}
         W, H = size
         b = border_px  # within this of the frame: on the border
         self.on_border = (pts[:, 0] < b) | (pts[:, 1] < b) | (pts[:, 0] > W - 1 - b) | (pts[:, 1] > H - 1 - b)
@@ -273,9 +232,16 @@ class _BorderRuns:
                                              2.5 * px.noise, 4.0 * px.length)
         return self._runs[k]
 
+    def fit(self, k: int, min_points: int, step: float, look: int) -> tuple[np.ndarray, float, float]:
+        """`_grow_fit` of candidate k's run (not None), kept for the prior's further first edges."""
+        key = (k, min_points, step, look)
+        if key not in self._fits:
+            self._fits[key] = _grow_fit(self.run(k), min_points, step, look)
+        return self._fits[key]
+
 
 def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: _BorderRuns, px: _Px,
-                      max_angle: float, min_support: int, prior: _Prior | None) -> ShaftLines:
+                      max_angle: float, min_support: int, prior: ExpectedEdges | None) -> ShaftLines:
     """One pass of `shaft_lines` with the given step tolerance (px at 640x480), on `_candidates`'
     output; max_angle (rad): how far from parallel the edges may be; min_support: the fewest edge
     pixels each edge needs (px at the mask's size)."""
@@ -305,7 +271,7 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
 PRIOR_FIRST_EDGES = 3
 
 
-def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float, look: int, prior: _Prior | None,
+def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float, look: int, prior: ExpectedEdges | None,
                 skip: set[int]) -> tuple[tuple[int, float, float, np.ndarray], int] | None:
     """((run length, theta, rho, run), candidate index) of the longest straight run from the border
     (the first candidate of equals) less the candidates in `skip`, near an expected edge when a
@@ -316,10 +282,12 @@ def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float,
             break
         if k in skip:
             continue
+        if prior is not None and not prior.may_be_near(float(runs.cand[k, 1])):
+            continue
         raw = runs.run(k)
         if raw is None or len(raw) < min_run or (first is not None and len(raw) < first[0]):
             continue
-        run, th, rh = _grow_fit(raw, min_points, step, look)
+        run, th, rh = runs.fit(k, min_points, step, look)
         if prior is not None and not prior.near(th, rh, run.mean(axis=0)).any():
             continue
         if len(run) >= min_run and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
@@ -328,7 +296,7 @@ def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float,
 
 
 def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, pts: np.ndarray, found: np.ndarray,
-                 px: _Px, max_angle: float, min_support: int, prior: _Prior | None) -> ShaftLines:
+                 px: _Px, max_angle: float, min_support: int, prior: ExpectedEdges | None) -> ShaftLines:
     """The shaft lines of a first edge (`_first_edge`) and the best second edge; INVALID when none."""
     n1, t1, r1, run1 = first
     min_run, sep = px.min_run, px.min_separation
@@ -342,7 +310,7 @@ def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, 
     c1 = run1.mean(axis=0)
     best = None
     for rho, theta, tb, rb in _distinct_near_parallel(found, t1, max_angle, 3.0 * px.length):
-        if abs(_offset(c1, tb, rb) - _offset(c1, t1, r1)) < sep:
+        if abs(line_offset(c1, tb, rb) - line_offset(c1, t1, r1)) < sep:
             continue
         th, rh, sel = float(theta), float(rho), None
         for dist in (2.5, 1.5, 1.5):
@@ -354,10 +322,10 @@ def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, 
             th, rh = _fit(sel)
         if sel is None:
             continue
-        tb2, rb2 = _same_branch(th, rh, t1)
-        if abs(tb2 - t1) > max_angle or abs(_offset(c1, tb2, rb2) - _offset(c1, t1, r1)) < sep:
+        tb2, rb2 = same_branch(th, rh, t1)
+        if abs(tb2 - t1) > max_angle or abs(line_offset(c1, tb2, rb2) - line_offset(c1, t1, r1)) < sep:
             continue
-        mid = (c1 + _project(c1, tb2, rb2)) / 2
+        mid = (c1 + project_point(c1, tb2, rb2)) / 2
         if not _inside(mask, mid):
             continue
         if len(sel) < min_support:
@@ -377,7 +345,7 @@ def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, 
 
 def _distinct_near_parallel(found: np.ndarray, t1: float, max_angle: float, rho_tol: float) -> list[tuple[float, ...]]:
     """(rho, theta, theta', rho') of the Hough lines (L, 2) (rho, theta) within max_angle of t1
-    (theta', rho': on t1's branch, `_same_branch`), in order, less each that lies within rho_tol
+    (theta', rho': on t1's branch, `same_branch`), in order, less each that lies within rho_tol
     and 0.03 rad of an earlier one kept."""
     rho, theta = found[:, 0], found[:, 1]
     up, down = theta - t1 > math.pi / 2, t1 - theta > math.pi / 2
@@ -391,10 +359,6 @@ def _distinct_near_parallel(found: np.ndarray, t1: float, max_angle: float, rho_
         if not near[i, keep].any():
             keep.append(i)
     return [(float(rho[idx[i]]), float(theta[idx[i]]), float(tb[i]), float(rb[i])) for i in keep]
-
-
-def _offset(p: np.ndarray, theta: float, rho: float) -> float:
-    return float(p[0] * math.cos(theta) + p[1] * math.sin(theta) - rho)
 
 
 def _border_pixels(mask: np.ndarray) -> np.ndarray:
@@ -427,28 +391,9 @@ def _meets_exits_all(theta: np.ndarray, rho: np.ndarray, W: int, H: int, exits: 
     return ok
 
 
-def _project(p: np.ndarray, theta: float, rho: float) -> np.ndarray:
-    n = np.array([math.cos(theta), math.sin(theta)])
-    return p - (p @ n - rho) * n
-
-
 def _inside(mask: np.ndarray, p: np.ndarray) -> bool:
     x, y = int(round(p[0])), int(round(p[1]))
     return 0 <= x < mask.shape[1] and 0 <= y < mask.shape[0] and mask[y, x] > 0
-
-
-#: with `expected`, a found edge may lie this many expected shaft widths from its expected one (at
-#: least prior_offset_px): the hand-eye error in pixels grows as the tool nears the camera, as the
-#: shaft's width does, and reaches about two widths (15 mm against an 8 mm shaft)
-PRIOR_OFFSET_WIDTHS = 2.0
-
-
-def _separation(lines: np.ndarray, shape: tuple[int, ...]) -> float:
-    """The distance (px) between two lines (2, 2) (theta, rho), measured from the point of the first
-    nearest the image centre."""
-    centre = np.array([shape[1] / 2.0, shape[0] / 2.0])
-    p = _project(centre, float(lines[0, 0]), float(lines[0, 1]))
-    return abs(_offset(p, float(lines[1, 0]), float(lines[1, 1])))
 
 
 def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150, hough_threshold: int = 20,
@@ -494,9 +439,9 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
         if e.shape != (2, 2):
             raise ValueError(f"expected must be (2, 2) (theta, rho) of two edges, got shape {e.shape}")
         if np.isfinite(e).all():
-            reach = max(prior_offset_px * px.length, PRIOR_OFFSET_WIDTHS * _separation(e, mask.shape))
-            prior = _Prior(e, math.radians(prior_angle_deg), reach)
-            tb, _ = _same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
+            reach = max(prior_offset_px * px.length, PRIOR_OFFSET_WIDTHS * separation(e, mask.shape))
+            prior = ExpectedEdges(e, math.radians(prior_angle_deg), reach)
+            tb, _ = same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
             bounds = [(abs(tb - float(e[0, 0])) + math.radians(prior_margin_deg), 0)]
     for m in (mask, None):
         m = _smoothed(mask, px) if m is None else m
