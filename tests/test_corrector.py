@@ -159,8 +159,7 @@ def _correct(ws: Path, *args: str):
 
 def test_dvrkds_correct_round_trip(workspace, evaluated, tmp_path):
     """OUT reads back with open_bag: four topics of their types, one message per stereo pair, each
-    stamped with its left image; measured_cp follows the evaluate stage's prediction (the offline
-    path went through the rectify stage's JPEG, so not to the micrometre)."""
+    stamped with its left image; measured_cp is the evaluate stage's prediction."""
     from dvrkds.bags import iter_records, open_bag, image_record, pose_table, stack_column
     from dvrkds.bags.mcap_crc import verify_crcs
 
@@ -188,7 +187,10 @@ def test_dvrkds_correct_round_trip(workspace, evaluated, tmp_path):
     pos = stack_column(poses, "position")
     d = np.array([np.linalg.norm(pos[row[int(s)]] - offline.T[k, :3, 3]) for k, s in enumerate(frames.stamp_ns)]) * 1e3
     correction = np.median(np.linalg.norm(offline.T[:, :3, 3] - frames.T_obs[:, :3, 3], axis=1)) * 1e3
-    assert np.median(d) < 0.5 and d.max() < 2.0 < correction  # mm; the tiny model's correction is ~28 mm
+    # mm: `dvrkds correct` passes each rectified image through the rectify stage's JPEG, as the offline
+    # path read it, so it gives evaluate's poses (1e-5 m, the equivalence's bound; 0.14 / 0.52 mm
+    # median / max without); the tiny model's correction is ~28 mm
+    assert d.max() < 0.01 < correction
     _check_agreement(out, frames, offline, d, tmp_path)
 
 

@@ -288,7 +288,9 @@ def correct(
     feat = None
     if (root / "params.yaml").is_file():
         feat = features.Settings.from_params(Section(load_yaml(root / "params.yaml"), ""))
-        corrector = Corrector.from_params(model_dir, calib_dir, root / "params.yaml", record.get("trajectory", ""), **kw)
+        # the rectified images as the rectify stage stored them: the offline path's inputs, the model's training inputs
+        corrector = Corrector.from_params(model_dir, calib_dir, root / "params.yaml", record.get("trajectory", ""),
+                                          as_stored=True, **kw)
     else:
         corrector = Corrector(model_dir, calib_dir, **kw)
     files = {s: p for s, p in (("left", keypoints_left), ("right", keypoints_right)) if p is not None}

@@ -94,13 +94,16 @@ class Corrector:
     T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
     says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`).
     segment_prior, lines_prior: as params.yaml's segment.prior and features.prior, the silhouette
-    of theta_obs guides the segmentation and its projected shaft the lines."""
+    of theta_obs guides the segmentation and its projected shaft the lines. stored_jpeg_quality:
+    each rectified image is encoded as JPEG at this quality and decoded again, as the rectify stage
+    stores it for the offline path (`dvrkds correct` then gives the evaluate stage's poses; about
+    1 ms per image at 640x480); None: not (live use)."""
 
     def __init__(self, model_dir: Path | str, calib_dir: Path | str, segment: dict[str, Any] | None = None,
                  hough: dict[str, Any] | None = None, lag_ms: float = 0.0, max_gap_s: float = 0.05,
                  interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None,
                  parallel: bool = True, T_ecm_psm: np.ndarray | None = None, segment_prior: bool = False,
-                 lines_prior: bool = False) -> None:
+                 lines_prior: bool = False, stored_jpeg_quality: int | None = None) -> None:
         calib_dir = Path(calib_dir)
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
@@ -133,21 +136,28 @@ class Corrector:
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
         self.segment_prior, self.lines_prior = bool(segment_prior), bool(lines_prior)
+        if stored_jpeg_quality is not None and not 1 <= int(stored_jpeg_quality) <= 100:
+            raise InputError(f"stored_jpeg_quality: {stored_jpeg_quality} is not a JPEG quality from 1 to 100")
+        self.stored_jpeg_quality = None if stored_jpeg_quality is None else int(stored_jpeg_quality)
 
     @classmethod
     def from_params(cls, model_dir: Path | str, calib_dir: Path | str, params_path: Path | str, trajectory: str = "",
-                    **kw: Any) -> "Corrector":
-        """A Corrector with a workspace's params.yaml `segment` and `features` settings (back-end,
-        colour model, priors, Hough), as `dvrkds correct` makes it; kw: the other arguments."""
+                    as_stored: bool = False, **kw: Any) -> "Corrector":
+        """A Corrector with a workspace's params.yaml `rectify` interpolation, `segment` and
+        `features` settings (back-end, colour model, priors, Hough), as `dvrkds correct` makes it;
+        as_stored: the rectified images also go through the rectify stage's JPEG
+        (`rectify.jpeg_quality`, as the offline path read them); kw: the other arguments."""
         from dvrkds.files import load_yaml
         from dvrkds.params import Section
-        from dvrkds.stages import features, segment
+        from dvrkds.stages import features, rectify, segment
 
         params = Section(load_yaml(Path(params_path)), "")
+        rect = rectify.Settings.from_params(params)
         seg = segment.Settings.from_params(params).at_root(Path(params_path).parent)
         feat = features.Settings.from_params(params)
         return cls(model_dir, calib_dir, segment=dict(backend=seg.backend, **seg.options(trajectory)), hough=feat.hough(),
-                   segment_prior=seg.prior, lines_prior=feat.prior, **kw)
+                   interpolation=rect.interpolation, segment_prior=seg.prior, lines_prior=feat.prior,
+                   stored_jpeg_quality=rect.jpeg_quality if as_stored else None, **kw)
 
     def close(self) -> None:
         """Stops the worker thread (`parallel`); the Corrector still works after, on one thread."""
@@ -201,7 +211,11 @@ class Corrector:
 
     def _rectified(self, data, side: str) -> np.ndarray:
         m1, m2 = self.maps[side]
-        return cv2.remap(self._image(data, side), m1, m2, self.interp, borderMode=cv2.BORDER_CONSTANT)
+        rect = cv2.remap(self._image(data, side), m1, m2, self.interp, borderMode=cv2.BORDER_CONSTANT)
+        if self.stored_jpeg_quality is None:
+            return rect
+        stored = cv2.imencode(".jpg", rect, [cv2.IMWRITE_JPEG_QUALITY, self.stored_jpeg_quality])[1]
+        return cv2.imdecode(stored, cv2.IMREAD_COLOR)
 
     def rectify(self, left, right) -> tuple[np.ndarray, np.ndarray]:
         """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps."""
