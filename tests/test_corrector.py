@@ -275,3 +275,11 @@ def test_T_ecm_psm_override_and_suj_registration(workspace, tmp_path):
     np.testing.assert_allclose(obs["suj"], obs["fixed"], atol=1e-12)
     # the PSM base 1 cm further along the ECM's x: the observed position moves by that distance
     assert np.linalg.norm(obs["moved"][:3] - obs["fixed"][:3]) == pytest.approx(0.01, abs=1e-9)
+
+
+def test_from_params_names_the_arguments_that_params_yaml_gives(workspace):
+    """A setting both in params.yaml and in the call is one line naming it, not a TypeError."""
+    with pytest.raises(InputError, match=r"^Corrector.from_params: hough, segment come from .*params\.yaml") as e:
+        Corrector.from_params(workspace / "data/models/tiny", workspace / "calib/seen", workspace / "params.yaml",
+                              segment={}, hough={})
+    assert "\n" not in str(e.value)

@@ -165,3 +165,26 @@ def test_with_the_prior_the_reach_grows_with_the_shaft_width():
     r = shaft_lines(mask, expected=truth + [[0.0, 120.0], [0.0, 120.0]])
     assert r.valid and max(_err(r.lines, truth)) < 2.0
     assert not shaft_lines(mask, expected=truth + [[0.0, 300.0], [0.0, 300.0]]).valid
+
+
+def test_the_prior_pair_test_does_not_depend_on_the_theta_branch():
+    """Near-vertical edges sit at theta near 0 or near pi: the same two found lines, written on
+    either branch, fit the same expected pair (the side of edge 2 was measured on edge 1's branch)."""
+    from dvrkds.vision.line_prior import ExpectedEdges
+
+    e = ExpectedEdges(np.array([[0.0, 290.0], [0.0, 330.0]]), math.radians(10), 100.0)
+    p = np.array([240.0, 200.0])
+    a, b = (0.0, 219.5), (0.0, 259.5)
+    flipped = [(math.pi - 1e-6, -rho) for _, rho in (a, b)]
+    assert e.pair_fits(a, b, p) and e.pair_fits(*flipped, p) and e.pair_fits(flipped[0], b, p)
+
+
+def test_with_the_prior_a_shaft_may_end_short_of_the_frame():
+    """A vignette leaves the shaft's last px before the frame unsegmented (a stub reaches it): with
+    the prior the candidates may meet the frame within the prior's border band."""
+    mask = np.zeros((480, 640), np.uint8)
+    mask[220:260, 10:400] = 255
+    mask[236:244, 0:11] = 255
+    expected = np.array([[math.pi / 2, 220.0], [math.pi / 2, 260.0]])
+    r = shaft_lines(mask, expected=expected)
+    assert r.valid and abs(r.lines[0, 1] - 219.5) < 1.0 and abs(r.lines[1, 1] - 259.5) < 1.0

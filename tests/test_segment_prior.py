@@ -209,3 +209,22 @@ def test_sam2_prompt_box_is_the_grown_prior_inside_the_image():
     m[10:20, 30:45] = 255
     assert prompt_box(m, 8).tolist() == [22, 2, 49, 27]
     assert prompt_box(np.zeros_like(m), 8) is None
+
+
+@pytest.mark.parametrize("radius", [60, 120])
+def test_prior_keeps_a_tool_joined_to_a_large_blob(radius):
+    """A tool whose colour blob runs into a large round one (gauze, a drape patch) at its tip: the
+    blob's share inside the prior is of its part within the prior's reach (measured on the whole
+    blob the tool went with it: nothing was kept), and a compact blob is no crossing instrument,
+    whose band would cut the tool."""
+    from dvrkds.vision.colour import disk
+    from dvrkds.vision.prior import apply_prior
+
+    hsv = np.zeros((H, W, 3), np.uint8)
+    hsv[..., 2] = 120
+    prior = np.zeros((H, W), np.uint8)
+    cv2.line(prior, (0, 240), (300, 240), 255, 30)
+    mask = prior.copy()
+    cv2.circle(mask, (300, 240), radius, 255, -1)
+    out = apply_prior(hsv, mask, prior > 0, 25, 0.0, 0.2, 0.0, 300, disk(5), disk(5))
+    assert cv2.countNonZero(cv2.bitwise_and(out, prior)) == cv2.countNonZero(prior)

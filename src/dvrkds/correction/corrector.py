@@ -151,6 +151,10 @@ class Corrector:
         from dvrkds.params import Section
         from dvrkds.stages import features, rectify, segment
 
+        taken = sorted(set(kw) & {"segment", "hough", "interpolation", "segment_prior", "lines_prior", "stored_jpeg_quality"})
+        if taken:
+            raise InputError(f"Corrector.from_params: {', '.join(taken)} come from {params_path}; change them there "
+                             "or build Corrector(...) directly")
         params = Section(load_yaml(Path(params_path)), "")
         rect = rectify.Settings.from_params(params)
         seg = segment.Settings.from_params(params).at_root(Path(params_path).parent)

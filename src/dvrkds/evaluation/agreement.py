@@ -1,7 +1,8 @@
 """How far `dvrkds correct`'s poses lie from the evaluate stage's predictions of the same frames.
 
-The offline path read the rectify stage's JPEGs, the online one the recording's own images, so the
-two differ by what a re-encoded pixel moves the masks and lines; `agreement` measures it per frame.
+`dvrkds correct` passes each rectified image through the rectify stage's JPEG, as the offline path
+read it, so the two should agree; a live Corrector does not, and differs by what a re-encoded pixel
+moves the masks and lines. `agreement` measures either per frame.
 """
 
 from __future__ import annotations

@@ -73,11 +73,12 @@ class ExpectedEdges:
     def pair_fits(self, l1: tuple[float, float], l2: tuple[float, float], p: np.ndarray) -> bool:
         """Whether edge 1 and edge 2 lie near the two expected edges, one each, edge 2 on the
         side of edge 1 that its expected edge is (a hand-eye error moves both edges together)."""
-        side = line_offset(p, *same_branch(l2[0], l2[1], l1[0])) - line_offset(p, *l1)
         n1, n2 = self.near(*l1, p), self.near(*l2, p)
         for a, b in ((0, 1), (1, 0)):
-            ta, ra = self.lines[a]
-            tb, rb = same_branch(float(self.lines[b, 0]), float(self.lines[b, 1]), float(ta))
-            if n1[a] and n2[b] and (line_offset(p, tb, rb) - line_offset(p, float(ta), float(ra))) * side > 0:
+            ta, ra = float(self.lines[a, 0]), float(self.lines[a, 1])
+            tb, rb = same_branch(float(self.lines[b, 0]), float(self.lines[b, 1]), ta)
+            # both found edges on the expected edge's theta branch, so that the two sides compare
+            side = line_offset(p, *same_branch(l2[0], l2[1], ta)) - line_offset(p, *same_branch(l1[0], l1[1], ta))
+            if n1[a] and n2[b] and (line_offset(p, tb, rb) - line_offset(p, ta, ra)) * side > 0:
                 return True
         return False

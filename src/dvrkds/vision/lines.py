@@ -189,7 +189,8 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     if found is None:
         return None
     H, W = mask.shape
-    exits = _border_pixels(mask)
+    band = max(1, int(round(border_px))) if border_px > 3.0 * px.noise else 1
+    exits = _border_pixels(mask, band)
     if len(exits) == 0:
         return None  # the shaft always leaves the image; nothing does here
     x0, y0, x1, y1 = box
@@ -205,7 +206,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
         if not near[i, keep].any():
             keep.append(i)
     cand = found[keep]
-    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, 12.0 * px.length)]
+    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, max(12.0 * px.length, float(band)))]
     return pts, found, _BorderRuns(pts, cand, (W, H), px, border_px)
 
 
@@ -361,13 +362,16 @@ def _distinct_near_parallel(found: np.ndarray, t1: float, max_angle: float, rho_
     return [(float(rho[idx[i]]), float(theta[idx[i]]), float(tb[i]), float(rb[i])) for i in keep]
 
 
-def _border_pixels(mask: np.ndarray) -> np.ndarray:
+def _border_pixels(mask: np.ndarray, band: int = 1) -> np.ndarray:
     """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image): the
-    top row, the bottom row, the left column, the right column, each in increasing coordinate."""
+    top row, the bottom row, the left column, the right column, each in increasing coordinate; with
+    band > 1, the places on the frame that the mask reaches within `band` px of it (a vignette may
+    leave the shaft's last px before the frame unsegmented)."""
     H, W = mask.shape
+    b = max(1, min(int(band), H // 2, W // 2))
     out = []
-    for edge, fixed, horizontal in ((mask[0], 0, True), (mask[H - 1], H - 1, True), (mask[:, 0], 0, False),
-                                    (mask[:, W - 1], W - 1, False)):
+    for edge, fixed, horizontal in ((mask[:b].any(axis=0), 0, True), (mask[H - b:].any(axis=0), H - 1, True),
+                                    (mask[:, :b].any(axis=1), 0, False), (mask[:, W - b:].any(axis=1), W - 1, False)):
         at = np.flatnonzero(edge)
         other = np.full(len(at), fixed)
         out.append(np.stack((at, other) if horizontal else (other, at), axis=1))

@@ -115,8 +115,8 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
     rest of its error: rotation, scale, the jaws' angle, the alignment's step). Within it the colour
     veto (`bg_ratio`, 0: off) drops background colours; a closing with `k_close` fills the veto's
     pinholes (`k_open`: see colour_veto). Then each blob (outer contour, filled) of the mask:
-    - goes when less than `min_overlap` of it lies inside the moved prior (another object) or it
-      has fewer than `min_area` px;
+    - goes when less than `min_overlap` of its part within the region lies inside the moved prior
+      (another object) or it has fewer than `min_area` px;
     - is kept whole when at most MERGED_SHARE of it lies outside the region: the colour mask's
       outline is better than the prior's;
     - else it is the tool merged with another object (a second instrument crossing it, a drape):
@@ -153,7 +153,9 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
         box = (slice(y, y + h), slice(x, x + w))
         blob = cv2.drawContours(np.zeros((h, w), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
         inside = cv2.countNonZero(cv2.bitwise_and(blob, p8[box]))
-        if inside == 0 or inside < min_overlap * cv2.countNonZero(blob):
+        # the share inside the prior is of the blob's part within reach: a tool merged with a large
+        # object (a drape, a crossing instrument) is mostly outside it
+        if inside == 0 or inside < min_overlap * cv2.countNonZero(cv2.bitwise_and(blob, region[box])):
             continue
         outside = cv2.bitwise_and(blob, cv2.bitwise_not(region[box]))
         if cv2.countNonZero(outside) > MERGED_SHARE * cv2.countNonZero(blob):
@@ -174,6 +176,17 @@ CROSSING_ANGLE_DEG = 20.0
 CROSSING_REACH = 2.0
 
 
+#: an outside piece is a straight crossing object only when its length is at least this many times
+#: its width (the square root of its points' covariance eigenvalues' ratio)
+MIN_ELONGATION = 1.6
+
+
+def _principal_axis(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """((2,) unit direction of the largest spread, length / width) of (N, 2) points."""
+    values, vectors = np.linalg.eigh(np.cov(points.T) + 1e-9 * np.eye(2))
+    return vectors[:, 1], float(np.sqrt(values[1] / max(values[0], 1e-9)))
+
+
 def _direction(points: np.ndarray) -> np.ndarray:
     """(2,) unit direction of the least-squares line through (N, 1, 2) points."""
     vx, vy, _, _ = cv2.fitLine(points.reshape(-1, 2).astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
@@ -184,9 +197,9 @@ def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np
     """The bands of the objects that cross the tool, (h, w) uint8 0/255 over a blob's box.
 
     outside: (h, w) the blob's pixels beyond the region; near: (h, w) their distance to the moved
-    prior; axis: (2,) the prior's direction. Each piece of `outside` of `min_area` px or more whose
-    direction (its least-squares line) lies more than CROSSING_ANGLE_DEG off the axis is a straight
-    object passing by: its band runs along that direction through the mean of its pixels within
+    prior; axis: (2,) the prior's direction. Each piece of `outside` of `min_area` px or more,
+    elongated (MIN_ELONGATION), whose direction lies more than CROSSING_ANGLE_DEG off the axis is a
+    straight object passing by: its band runs along that direction through the mean of its pixels within
     `reach` of the region, as wide as those pixels reach from that line (95th percentile, + 2 px).
     A second instrument's shaft in front of the tool is such a band; so is a retractor."""
     bands = np.zeros_like(outside)
@@ -198,9 +211,10 @@ def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np
             continue
         x, y, bw, bh = cv2.boundingRect(c)
         piece = cv2.drawContours(np.zeros((bh, bw), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
-        d = _direction(cv2.findNonZero(piece))
-        if abs(float(d @ axis)) > cos_max:
-            continue
+        points = cv2.findNonZero(piece).reshape(-1, 2).astype(np.float64)
+        d, elongation = _principal_axis(points)
+        if elongation < MIN_ELONGATION or abs(float(d @ axis)) > cos_max:
+            continue  # a compact blob has no direction to extend; the tool's own shaft runs along the axis
         close = cv2.findNonZero(cv2.bitwise_and(piece, cv2.compare(near[y:y + bh, x:x + bw], float(reach), cv2.CMP_LE)))
         if close is None or len(close) < 20:
             continue

@@ -76,7 +76,7 @@ class HsvSegmenter:
         than `max_width` (0: no limit) is segmented at 1/k of its size (k the smallest integer that
         brings it within) and the mask brought back to full size (linear, thresholded at half)."""
         p = None if prior is None else check_prior(prior, image)
-        k = -(-image.shape[1] // self.max_width) if self.max_width > 0 else 1
+        k = image.shape[1] // (self.max_width + 1) + 1 if self.max_width > 0 else 1  # the least k with W // k <= max_width
         if k > 1:
             H, W = image.shape[:2]
             small = (max(1, W // k), max(1, H // k))
