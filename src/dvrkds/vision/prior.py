@@ -181,10 +181,12 @@ CROSSING_REACH = 2.0
 MIN_ELONGATION = 1.6
 
 
-def _principal_axis(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """((2,) unit direction of the largest spread, length / width) of (N, 2) points."""
-    values, vectors = np.linalg.eigh(np.cov(points.T) + 1e-9 * np.eye(2))
-    return vectors[:, 1], float(np.sqrt(values[1] / max(values[0], 1e-9)))
+def _principal_axis(moments: dict) -> tuple[np.ndarray, float]:
+    """((2,) unit direction of the largest spread, length / width) of a filled contour, from its
+    central moments (cv2.moments)."""
+    cov = np.array([[moments["mu20"], moments["mu11"]], [moments["mu11"], moments["mu02"]]]) / max(moments["m00"], 1e-9)
+    values, vectors = np.linalg.eigh(cov + 1e-9 * np.eye(2))
+    return vectors[:, 1], float(np.sqrt(max(values[1], 0.0) / max(values[0], 1e-9)))
 
 
 def _direction(points: np.ndarray) -> np.ndarray:
@@ -207,14 +209,14 @@ def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np
     cos_max = np.cos(np.radians(CROSSING_ANGLE_DEG))
     h, w = outside.shape
     for c in contours:
-        if cv2.contourArea(c) < min_area:
+        moments = cv2.moments(c)
+        if moments["m00"] < min_area:
             continue
-        x, y, bw, bh = cv2.boundingRect(c)
-        piece = cv2.drawContours(np.zeros((bh, bw), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
-        points = cv2.findNonZero(piece).reshape(-1, 2).astype(np.float64)
-        d, elongation = _principal_axis(points)
+        d, elongation = _principal_axis(moments)
         if elongation < MIN_ELONGATION or abs(float(d @ axis)) > cos_max:
             continue  # a compact blob has no direction to extend; the tool's own shaft runs along the axis
+        x, y, bw, bh = cv2.boundingRect(c)
+        piece = cv2.drawContours(np.zeros((bh, bw), np.uint8), [c], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
         close = cv2.findNonZero(cv2.bitwise_and(piece, cv2.compare(near[y:y + bh, x:x + bw], float(reach), cv2.CMP_LE)))
         if close is None or len(close) < 20:
             continue
