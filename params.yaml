@@ -29,7 +29,7 @@ segment:
   prior: true           # true: segment with the kinematic prior, the silhouette of theta_obs (the labels stage's)
   sam2_checkpoint: ""   # sam2: path of a SAM 2 checkpoint (needs the sam2 package)
   masks_dir: ""         # files: <masks_dir>/<trajectory>/<left|right>/<pair_index:06d>.png
-  max_width: 960        # hsv: wider images are segmented at 1/k size (k: the smallest integer within this; 0: full size), the mask brought back: HD at SD's cost
+  max_width: 960        # hsv: wider images are segmented at 1/k size (k: the least with W // k within this; 0: full size), the mask brought back: HD at SD's cost
   sat_min: 40           # hsv: per-image Otsu saturation threshold, clamped to [sat_min, sat_max]
   sat_max: 120
   open_px: 5            # hsv: opening / closing kernel sizes (px)

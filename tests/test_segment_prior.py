@@ -155,11 +155,10 @@ def test_colour_model_alone_leaves_the_vignette_and_fills_light_metal(seg, kind)
     assert iou(seg.segment(img), truth) > 0.85
 
 
-def test_prior_cuts_a_crossing_instrument_out():
+def test_prior_cuts_a_crossing_instrument_out(seg):
     """The other arm's instrument crosses the tracked tool in front of it, and the colour mask is
     one blob of both: the part of the crossing shaft within the prior's reach went with the tool
     (IoU 0.62); its band is cut out."""
-    seg = make_segmenter("hsv", **stage_settings("segment").options("t"))
     img, truth, prior = scene("crossing_tool")
     assert iou(seg.segment(img, "left", 0, prior=prior), truth) > 0.9
 
@@ -228,3 +227,23 @@ def test_prior_keeps_a_tool_joined_to_a_large_blob(radius):
     cv2.circle(mask, (300, 240), radius, 255, -1)
     out = apply_prior(hsv, mask, prior > 0, 25, 0.0, 0.2, 0.0, 300, disk(5), disk(5))
     assert cv2.countNonZero(cv2.bitwise_and(out, prior)) == cv2.countNonZero(prior)
+
+
+@pytest.mark.parametrize("width, k", [(1280, 2), (1921, 3)])
+def test_a_wide_image_is_segmented_at_the_least_reduction_within_max_width(width, k, monkeypatch):
+    """HD frames are segmented at 1/k size (k the least with W // k <= max_width) and the mask comes
+    back at full size, as good as at SD."""
+    from dvrkds.vision import segmentation
+
+    img, truth, prior = scene("specular")
+    big = cv2.resize(img, (width, width * 3 // 4), interpolation=cv2.INTER_LINEAR)
+    big_truth = cv2.resize(truth.astype(np.uint8), (width, width * 3 // 4), interpolation=cv2.INTER_NEAREST) > 0
+    big_prior = cv2.resize(prior, (width, width * 3 // 4), interpolation=cv2.INTER_NEAREST)
+    widths = []
+    inner = segmentation.HsvSegmenter._segment
+    monkeypatch.setattr(segmentation.HsvSegmenter, "_segment", lambda self, im, p: widths.append(im.shape[1]) or inner(self, im, p))
+    hd = make_segmenter("hsv", **dict(stage_settings("segment").options("t"), max_width=640))
+    for p in (None, big_prior):
+        m = hd.segment(big, prior=p)
+        assert m.shape == big.shape[:2] and iou(m, big_truth) > 0.9
+    assert widths == [width // k] * 2

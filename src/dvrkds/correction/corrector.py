@@ -26,18 +26,17 @@ import torch
 from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.frame import SIDES, PairFeatures, SideFeatures, pair_batch, side_features
+from dvrkds.correction.frame import PairFeatures, SideFeatures, pair_batch, side_features
 from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
-from dvrkds.kinematics.parametrization import theta_to_eef, theta_to_frames
+from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
-from dvrkds.render.tool_render import hard_masks
+from dvrkds.render.priors import SIDES, prior_shaft_edges, prior_silhouettes
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
-from dvrkds.tool import shaft_lines as projected_lines
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
 
 #: params.yaml's defaults of segment (hsv) and features (Hough), for a Corrector used without a workspace
@@ -237,9 +236,8 @@ class Corrector:
         as the segment stage (segment_prior) and the features stage (lines_prior) compute them."""
         if not (self.segment_prior or self.lines_prior):
             return {}
-        frames = theta_to_frames(torch.as_tensor(np.asarray(theta_obs, np.float64)[None]), self.tool)
-        masks = hard_masks(frames, self.camera)[0] if self.segment_prior else (None, None)
-        lines = np.stack([projected_lines(frames, self.camera, s)[0].numpy() for s in SIDES]) if self.lines_prior else None
+        masks = prior_silhouettes(theta_obs, self.tool, self.camera)[0] if self.segment_prior else (None, None)
+        lines = prior_shaft_edges(theta_obs, self.tool, self.camera)[0] if self.lines_prior else None
         if lines is not None and not np.isfinite(lines).all():
             lines = None  # as the features stage: no expected edges for the pair
         return {side: (masks[k], None if lines is None else lines[k]) for k, side in enumerate(SIDES)}

@@ -15,8 +15,6 @@ from dvrkds.camera.model import StereoCamera
 from dvrkds.correction.training import FrameBatch
 from dvrkds.vision.lines import shaft_lines
 
-SIDES = ("left", "right")
-
 
 def resize_mask(mask: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H, W) uint8 0/255 mask -> (height, width) uint8, area-resized (the model's input size)."""

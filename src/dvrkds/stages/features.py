@@ -69,12 +69,9 @@ class Settings:
 def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:
     """{pair: (2, 2, 2) (left, right) x two edges x (theta, rho)} of the shaft of each valid theta_obs
     (labels.parquet; the tool of labels' qc.json), projected in `camera` (a StereoCamera)."""
-    import torch
-
-    from dvrkds.kinematics.parametrization import theta_to_frames
     from dvrkds.kinematics.tables import TOOLS
+    from dvrkds.render.priors import prior_shaft_edges
     from dvrkds.stages.labels import labels_tool
-    from dvrkds.tool import shaft_lines as projected_lines
 
     lab_path, qc_path = Path(labels_dir) / "labels.parquet", Path(labels_dir) / "qc.json"
     for path in (lab_path, qc_path):
@@ -85,9 +82,8 @@ def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:
     if not ok.any():
         return {}
     pairs = np.asarray(lab["pair_index"].to_pylist())[ok]
-    theta = torch.as_tensor(np.asarray(lab["theta_obs"].to_pylist(), np.float64)[ok])
-    frames = theta_to_frames(theta, TOOLS[labels_tool(qc_path)])
-    lines = torch.stack([projected_lines(frames, camera, s) for s in ("left", "right")], 1).numpy()
+    theta = np.asarray(lab["theta_obs"].to_pylist(), np.float64)[ok]
+    lines = prior_shaft_edges(theta, TOOLS[labels_tool(qc_path)], camera)
     return {int(p): lines[i] for i, p in enumerate(pairs) if np.isfinite(lines[i]).all()}
 
 

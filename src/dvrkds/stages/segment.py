@@ -107,18 +107,14 @@ def rendered_priors(camera: dict | None, thetas: dict[int, list[float]], tool: s
     """{pair: (2, H, W) uint8 silhouettes (left, right)} of the pairs with an observation."""
     if camera is None:
         return {}
-    import torch
-
     from dvrkds.camera.model import StereoCamera
-    from dvrkds.kinematics.parametrization import theta_to_frames
     from dvrkds.kinematics.tables import TOOLS
-    from dvrkds.render.tool_render import hard_masks
+    from dvrkds.render.priors import prior_silhouettes
 
     have = [p for p in pairs if p in thetas]
     if not have:
         return {}
-    frames = theta_to_frames(torch.as_tensor(np.array([thetas[p] for p in have], np.float64)), TOOLS[tool])
-    masks = hard_masks(frames, StereoCamera(**camera))
+    masks = prior_silhouettes(np.array([thetas[p] for p in have], np.float64), TOOLS[tool], StereoCamera(**camera))
     return dict(zip(have, masks))
 
 

@@ -125,22 +125,15 @@ def unlit_periphery(hsv: np.ndarray, ratio: float) -> np.ndarray | None:
     """(H, W) uint8 0/255: where the endoscope's vignette leaves the image dark (its rings'
     median brightness, `radial_median` at 1/8 resolution, below `ratio` x the central quarter's);
     None when nothing is (or ratio <= 0). The dark, unsaturated corners pass the saturation test."""
-    _, dark = _periphery(_small_v(hsv), ratio)
-    if dark is None:
-        return None
-    return cv2.resize(dark.astype(np.uint8) * 255, (hsv.shape[1], hsv.shape[0]), interpolation=cv2.INTER_NEAREST)
-
-
-def _periphery(v: np.ndarray, ratio: float) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(rings' median (h, w), dark (h, w) bool or None when no cell is) of a 1/8-resolution
-    brightness image: dark where the rings' median is below `ratio` x the central quarter's."""
     if ratio <= 0:
-        return None, None
-    ring = radial_median(v)
+        return None
+    v = _small_v(hsv)
     h, w = v.shape
     central = _ring_index(h, w).reshape(h, w) <= 0.25 * min(h, w)
-    dark = ring < ratio * float(np.median(v[central]))
-    return ring, (dark if dark.any() else None)
+    dark = radial_median(v) < ratio * float(np.median(v[central]))
+    if not dark.any():
+        return None
+    return cv2.resize(dark.astype(np.uint8) * 255, (hsv.shape[1], hsv.shape[0]), interpolation=cv2.INTER_NEAREST)
 
 
 #: grey levels below which a brightness difference from a grey background is sensor and JPEG noise
@@ -177,8 +170,7 @@ def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: 
     saturation test with a floor under V, since a dark grey's saturation is mostly sensor noise.
     Where the rings' median (`radial_median`: the vignette) is darker than that and nearer the
     1/8-resolution cell's own brightness, it is the background. Differences below GREY_NOISE levels
-    are noise. Last the holes the
-    light metal leaves are filled (`fill_holes` with `fill_px`, 0: off).
+    are noise. Last the holes the light metal leaves are filled (`fill_holes` with `fill_px`, 0: off).
     (H, W) uint8 in and out; the mask unchanged when the background is saturated or border <= 0.
     """
     if border <= 0 or border_fraction(hsv, mask) <= border:

@@ -179,8 +179,10 @@ def _canny_near_mask(mask: np.ndarray, low: float, high: float,
 
 
 def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px,
-                border_px: float):
-    """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border."""
+                border_px: float, exit_band: int):
+    """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border;
+    border_px: how near the frame a run's end counts as on it; exit_band: how near the frame the mask
+    must reach (`_border_pixels`)."""
     box = _canny_box(mask)
     if box is None:
         return None
@@ -189,8 +191,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     if found is None:
         return None
     H, W = mask.shape
-    band = max(1, int(round(border_px))) if border_px > 3.0 * px.noise else 1
-    exits = _border_pixels(mask, band)
+    exits = _border_pixels(mask, exit_band)
     if len(exits) == 0:
         return None  # the shaft always leaves the image; nothing does here
     x0, y0, x1, y1 = box
@@ -206,7 +207,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
         if not near[i, keep].any():
             keep.append(i)
     cand = found[keep]
-    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, max(12.0 * px.length, float(band)))]
+    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, max(12.0 * px.length, float(exit_band)))]
     return pts, found, _BorderRuns(pts, cand, (W, H), px, border_px)
 
 
@@ -447,10 +448,12 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
             prior = ExpectedEdges(e, math.radians(prior_angle_deg), reach)
             tb, _ = same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
             bounds = [(abs(tb - float(e[0, 0])) + math.radians(prior_margin_deg), 0)]
-    for m in (mask, None):
-        m = _smoothed(mask, px) if m is None else m
-        prep = _candidates(m, canny_low, canny_high, hough_threshold, candidates, px,
-                           (PRIOR_BORDER_PX * px.length) if prior is not None else 3.0 * px.noise)
+    if prior is not None:
+        border, exit_band = PRIOR_BORDER_PX * px.length, max(1, int(round(PRIOR_BORDER_PX * px.length)))
+    else:
+        border, exit_band = 3.0 * px.noise, 1
+    for m in _with_smoothed(mask, px):
+        prep = _candidates(m, canny_low, canny_high, hough_threshold, candidates, px, border, exit_band)
         if prep is None:
             continue
         for max_angle, min_support in bounds:
@@ -466,6 +469,13 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
 PRIOR_BORDER_PX = 40.0
 #: the Gaussian (sigma, px at 640x480) that smooths a mask's ragged edges for the last pass
 SMOOTH_SIGMA_PX = 2.5
+
+
+def _with_smoothed(mask: np.ndarray, px: _Px):
+    """The mask, then (only when asked for, and not for an empty mask) `_smoothed(mask)`."""
+    yield mask
+    if cv2.countNonZero(mask):
+        yield _smoothed(mask, px)
 
 
 def _smoothed(mask: np.ndarray, px: _Px) -> np.ndarray:

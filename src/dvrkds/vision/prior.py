@@ -145,7 +145,7 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
             kept = cv2.bitwise_and(cv2.morphologyEx(kept, cv2.MORPH_CLOSE, k_close), m)
         cand[roi] = cv2.bitwise_or(cv2.bitwise_and(mask[roi], cv2.bitwise_not(region[roi])), kept)
     contours, _ = cv2.findContours(cand, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    axis = _direction(cv2.findNonZero(p8))
+    axis = None  # the prior's direction, for the merged blobs only
     for c in contours:
         if cv2.contourArea(c) < min_area:
             continue
@@ -159,6 +159,7 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
             continue
         outside = cv2.bitwise_and(blob, cv2.bitwise_not(region[box]))
         if cv2.countNonZero(outside) > MERGED_SHARE * cv2.countNonZero(blob):
+            axis = _principal_axis(cv2.moments(p8, binaryImage=True))[0] if axis is None else axis
             blob = cv2.bitwise_and(blob, region[box])
             blob = cv2.bitwise_and(blob, cv2.bitwise_not(crossing_bands(outside, near[box], reach, axis, min_area)))
             blob = _pieces_on(blob, p8[box], max(1, min_area // 4))
@@ -174,25 +175,17 @@ MERGED_SHARE = 0.2
 CROSSING_ANGLE_DEG = 20.0
 #: the crossing object's band is measured on its pixels up to this many dilate_px beyond the region
 CROSSING_REACH = 2.0
-
-
 #: an outside piece is a straight crossing object only when its length is at least this many times
-#: its width (the square root of its points' covariance eigenvalues' ratio)
+#: its width (the square root of the ratio of its second central moments' eigenvalues)
 MIN_ELONGATION = 1.6
 
 
 def _principal_axis(moments: dict) -> tuple[np.ndarray, float]:
-    """((2,) unit direction of the largest spread, length / width) of a filled contour, from its
-    central moments (cv2.moments)."""
+    """((2,) unit direction of the largest spread, length / width) of a filled contour or a binary
+    mask, from its central moments (cv2.moments)."""
     cov = np.array([[moments["mu20"], moments["mu11"]], [moments["mu11"], moments["mu02"]]]) / max(moments["m00"], 1e-9)
     values, vectors = np.linalg.eigh(cov + 1e-9 * np.eye(2))
     return vectors[:, 1], float(np.sqrt(max(values[1], 0.0) / max(values[0], 1e-9)))
-
-
-def _direction(points: np.ndarray) -> np.ndarray:
-    """(2,) unit direction of the least-squares line through (N, 1, 2) points."""
-    vx, vy, _, _ = cv2.fitLine(points.reshape(-1, 2).astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
-    return np.array([vx, vy], np.float64)
 
 
 def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np.ndarray, min_area: int) -> np.ndarray:

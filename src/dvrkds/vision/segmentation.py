@@ -8,7 +8,8 @@ the observed pose rendered by the caller (occluders ignored); the tool lies with
   The colour model (dvrkds.vision.colour): pixels whose saturation is at most a per-image Otsu
   threshold clamped to [`sat_min`, `sat_max`] and whose chroma is at most `pixel_chroma_max`; when that takes most of the image border, the
   background is white or grey and the tool is the grey pixels that differ in brightness from it,
-  the vignette included in the background, their holes filled (`grey_bg_*`); an opening and a closing (elliptic kernels); components smaller than
+  the vignette included in the background, their holes filled (`grey_bg_*`); an opening and a
+  closing (elliptic kernels); components smaller than
   `min_area_px` go, and without a prior so do look-alikes measured on real frames: specular
   highlights (`specular_v`), suture thread (`min_width_px`), pale tissue (`comp_chroma_max`) and
   the endoscope's dark corners (`vignette_ratio`);
@@ -37,7 +38,7 @@ import numpy as np
 from dvrkds.errors import InputError
 from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, chroma_cap, disk, filter_components, grey_background,
                                   refine_edges, saturation_mask, unlit_periphery)
-from dvrkds.vision.prior import apply_prior, check_prior
+from dvrkds.vision.prior import REF_WIDTH, apply_prior, check_prior
 
 BACKENDS = ("hsv", "sam2", "files")
 #: how tool masks are stored: PNG without row filters (a quarter of the encoding time of a flat mask)
@@ -73,10 +74,10 @@ class HsvSegmenter:
                 prior: Optional[np.ndarray] = None) -> np.ndarray:
         """(H, W, 3) BGR -> (H, W) uint8 0/255 tool mask; `prior`: (H, W) mask of where the tool
         should be (the silhouette of the observed pose; non-zero = tool), or None. An image wider
-        than `max_width` (0: no limit) is segmented at 1/k of its size (k the smallest integer that
-        brings it within) and the mask brought back to full size (linear, thresholded at half)."""
+        than `max_width` (0: no limit) is segmented at 1/k of its size (k the least integer with
+        W // k <= max_width) and the mask brought back to full size (linear, thresholded at half)."""
         p = None if prior is None else check_prior(prior, image)
-        k = image.shape[1] // (self.max_width + 1) + 1 if self.max_width > 0 else 1  # the least k with W // k <= max_width
+        k = image.shape[1] // (self.max_width + 1) + 1 if self.max_width > 0 else 1
         if k > 1:
             H, W = image.shape[:2]
             small = (max(1, W // k), max(1, H // k))
@@ -117,8 +118,8 @@ class HsvSegmenter:
 
 
 def _scaled(px: int, image: np.ndarray) -> int:
-    """A size given at 640 px image width, at this image's width."""
-    return int(round(px * image.shape[1] / 640.0))
+    """A size given at REF_WIDTH px image width (as the prior's shift is), at this image's width."""
+    return int(round(px * image.shape[1] / REF_WIDTH))
 
 
 class FileSegmenter:
