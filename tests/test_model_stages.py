@@ -1,5 +1,5 @@
 """The train and evaluate stages end to end through `dvrkds run evaluate` on a tiny simulated
-campaign (2 scenarios x 2 trajectories + 2 novel, 1.5 s each) with tiny settings (`-S`): the model
+campaign (2 scenarios x 2 trajectories + 2 novel, 1 s each) with tiny settings (`-S`): the model
 files load, the predictions are what the shards say (the uncorrected method is the shards'
 T_cam_eef_obs), the metrics recomputed from the prediction files and the shards' ground truth
 agree with metrics.json, and every table and plot is written."""
@@ -24,6 +24,7 @@ SETTINGS = [
     "train.fewshot.trajectories=1", "train.fewshot.epochs=1", "train.fewshot.patience=1",
     "train.methods=[scratch_mono, finetuned, novel_fewshot]",
     "train.batch_size=16",
+    "train.compile=false",  # tests/test_render.py checks the compiled silhouettes equal the eager ones
     "evaluate.speed={warmup: 2, frames: 6, gd_frames: 3}",
     "evaluate.gradient_descent.max_iterations=5",
 ]
@@ -32,7 +33,7 @@ SETTINGS = [
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     out = tmp_path_factory.mktemp("model_stages")
-    raw, calib = simulate(out / "campaign", trajectories=2, duration=1.5, novel=2, scenarios=("plain", "tissue"), seed=5, jobs=2)
+    raw, calib = simulate(out / "campaign", trajectories=2, duration=1.0, novel=2, scenarios=("plain", "tissue"), seed=5, jobs=2)
     ws = campaign_workspace(out / "ws", raw, calib)
     args = ["run", "evaluate", "-j", "2"]
     for s in SETTINGS:
@@ -160,7 +161,7 @@ def test_train_stage_under_torchrun_with_two_processes(workspace, tmp_path):
     params["train"] = merged(params["train"], dict(
         model={"image_width": 48, "image_height": 36, "patch": 12, "dim": 32, "depth": 1, "heads": 2, "mlp_hidden": 32,
                "fusion_hidden": 32, "dropout": 0.0},
-        methods=["finetuned"], batch_size=8, threads=1,
+        methods=["finetuned"], batch_size=8, threads=1, compile=False,
         pretrain={"epochs": 2, "samples": 32, "val_samples": 16, "scenes": 2, "freeze_k_epochs": 1, "patience": 2},
         finetune={"epochs": 1, "patience": 1, "steps": 2}))
     (ws / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))

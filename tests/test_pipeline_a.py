@@ -184,11 +184,19 @@ def test_one_trajectory_spread_over_the_frame_pool(run, tmp_path):
     (one / "data/raw/manifest.yaml").write_text(yaml.safe_dump(man, sort_keys=False))
     (one / "data/raw" / GOOD[0]).symlink_to(ws / "data/raw" / GOOD[0])
     (one / "calib").symlink_to(ws / "calib")
-    for f in ("stages.yaml", "params.yaml"):
-        shutil.copy(ws / f, one / f)
+    shutil.copy(ws / "params.yaml", one / "params.yaml")
+    # the stages without a frame pool (one item per process either way) are not run again: their outs
+    # for this trajectory are copied in, and only the pooled stages (rectify, segment, features) run
+    upstream = ("ingest", "lag", "sync", "labels")
+    spec = yaml.safe_load((ws / "stages.yaml").read_text())
+    spec["stages"] = {k: v for k, v in spec["stages"].items() if k not in upstream}
+    (one / "stages.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    for stage in upstream:
+        shutil.copytree(ws / "data/interim" / stage / GOOD[0], one / "data/interim" / stage / GOOD[0])
     (one / "pipeline").symlink_to(MAIN / "pipeline")
     r = _dvrkds("run", "features", "-j", 2, cwd=one, timeout=180)
     assert r.returncode == 0, r.stdout + r.stderr
+    assert sorted(p.name for p in (one / "data/interim").iterdir()) == sorted(upstream + ("rectify", "segment", "features"))
     for stage, f in (("rectify", "images.parquet"), ("segment", "masks.parquet"), ("features", "features.parquet")):
         a = pq.read_table(ws / "data/interim" / stage / GOOD[0] / f)
         b = pq.read_table(one / "data/interim" / stage / GOOD[0] / f)

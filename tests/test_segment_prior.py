@@ -225,7 +225,7 @@ def test_prior_keeps_a_tool_joined_to_a_large_blob(radius):
     cv2.line(prior, (0, 240), (300, 240), 255, 30)
     mask = prior.copy()
     cv2.circle(mask, (300, 240), radius, 255, -1)
-    out = apply_prior(hsv, mask, prior > 0, 25, 0.0, 0.2, 0.0, 300, disk(5), disk(5))
+    out = apply_prior(hsv[..., 1], hsv[..., 2], mask, prior > 0, 25, 0.0, 0.2, 0.0, 300, disk(5), disk(5))
     assert cv2.countNonZero(cv2.bitwise_and(out, prior)) == cv2.countNonZero(prior)
 
 

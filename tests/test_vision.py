@@ -170,7 +170,8 @@ def test_edge_refinement_on_the_mask_box_equals_the_whole_image():
     mask = cv2.inRange(hsv, (0, 0, 1), (180, 70, 255))
     x, y, w, h = cv2.boundingRect(cv2.findNonZero(mask))
     assert (w + 2 * seg.ROI_MARGIN) * (h + 2 * seg.ROI_MARGIN) < 0.8 * 640 * 480  # the box path is taken
-    boxed, full = seg._refine_edges(hsv, mask), seg._refine_edges_full(hsv, mask)
+    _, sat, val = cv2.split(hsv)
+    boxed, full = seg._refine_edges(sat, val, mask), seg._refine_edges_full(sat, val, mask)
     assert (full != mask).sum() > 20  # the refinement does grow the edges here
     assert (boxed != full).sum() == 0
 
@@ -183,18 +184,18 @@ def test_canny_on_the_mask_box_equals_the_whole_image(margin, equal, monkeypatch
     import cv2
     import numpy as np
 
-    from dvrkds.vision import lines
+    from dvrkds.vision import mask_edges
 
-    monkeypatch.setattr(lines, "CANNY_MARGIN", margin)
+    monkeypatch.setattr(mask_edges, "CANNY_MARGIN", margin)
     masks = []
     for (a, b), width in ((((300, 200), (420, 260)), 14), (((0, 400), (250, 180)), 30)):
         m = np.zeros((480, 640), np.uint8)
         cv2.line(m, a, b, 255, width)
         cv2.circle(m, b, width, 255, -1)
         masks.append(m)
-    same = [np.array_equal(lines._canny_near_mask(m, 50, 150), cv2.Canny(m, 50, 150)) for m in masks]
+    same = [np.array_equal(mask_edges.canny_near_mask(m, 50, 150), cv2.Canny(m, 50, 150)) for m in masks]
     assert all(same) if equal else not all(same)
-    assert lines._canny_near_mask(np.zeros((48, 64), np.uint8), 50, 150).max() == 0
+    assert mask_edges.canny_near_mask(np.zeros((48, 64), np.uint8), 50, 150).max() == 0
 
 
 @pytest.mark.parametrize("border_fraction", [0.0, 0.3])

@@ -1,4 +1,5 @@
-"""The colour model of the hsv back-end: pure functions on rectified BGR / HSV images.
+"""The colour model of the hsv back-end: pure functions on the saturation and value planes (s, v:
+(H, W) uint8, OpenCV's HSV) of rectified images; the hue is never needed.
 
 The instrument is grey (dark shaft, light metal), low in saturation. On real frames the
 low-saturation pixels also hold things that are not the tool: specular highlights and pale tissue,
@@ -9,6 +10,7 @@ below removes one of them; `dvrkds.vision.segmentation.HsvSegmenter` chains them
 from __future__ import annotations
 
 import functools
+import math
 
 import cv2
 import numpy as np
@@ -22,9 +24,9 @@ def disk(size: int) -> np.ndarray | None:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)) if size > 1 else None
 
 
-def saturation_mask(hsv: np.ndarray, sat_min: int, sat_max: int) -> tuple[np.ndarray, int]:
-    """(H, W, 3) HSV -> ((H, W) uint8 0/255, threshold): pixels whose saturation is at most a
-    per-image threshold.
+def saturation_mask(s: np.ndarray, v: np.ndarray, sat_min: int, sat_max: int) -> tuple[np.ndarray, int]:
+    """(H, W) S and V planes -> ((H, W) uint8 0/255, threshold): pixels whose saturation is at most
+    a per-image threshold.
 
     The threshold is Otsu's on the saturation histogram (tool vs background), clamped to
     [sat_min, sat_max] (fixed when they are equal): drape and tissue are strongly saturated (a high
@@ -33,35 +35,35 @@ def saturation_mask(hsv: np.ndarray, sat_min: int, sat_max: int) -> tuple[np.nda
     """
     thr = sat_min
     if sat_max > sat_min:
-        otsu, _ = cv2.threshold(hsv[..., 1], 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        otsu, _ = cv2.threshold(s, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         thr = int(np.clip(otsu, sat_min, sat_max))
-    mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
+    lit = cv2.compare(v, 0, cv2.CMP_GT)
+    mask = cv2.bitwise_and(cv2.compare(s, thr, cv2.CMP_LE), lit)
     if thr > sat_min and cv2.countNonZero(mask) > 0.5 * mask.size:
         # Otsu split the saturated occluders (rings, pegs) from a moderately saturated background
         # and took the background for the tool: split the low-saturation class again.
-        low = hsv[..., 1][mask > 0]
+        low = s[mask > 0]
         otsu2, _ = cv2.threshold(low.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         thr = int(np.clip(otsu2, sat_min, thr - 1))
-        mask = cv2.inRange(hsv, (0, 0, 1), (180, thr, 255))
+        mask = cv2.bitwise_and(cv2.compare(s, thr, cv2.CMP_LE), lit)
     return mask, thr
 
 
-def chroma_cap(hsv: np.ndarray, mask: np.ndarray, chroma_max: float) -> np.ndarray:
+def chroma_cap(s: np.ndarray, v: np.ndarray, mask: np.ndarray, chroma_max: float) -> np.ndarray:
     """The (H, W) uint8 mask less its pixels of chroma (max - min of B, G, R = S * V / 255) above
     `chroma_max` (0: off). Saturation alone takes pale tissue (S 35-45 at V 220: chroma 30-40)
     with the tool, whose pixels stay below chroma 13 (a dark shaft's noisy saturation included);
     the blended rim that this cuts off is grown back by `refine_edges`."""
     if chroma_max <= 0:
         return mask
-    chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
-    return cv2.bitwise_and(mask, cv2.compare(chroma, float(chroma_max), cv2.CMP_LE))
+    sv = cv2.multiply(s, v, dtype=cv2.CV_16U)  # 255 x chroma, exact in integers
+    return cv2.bitwise_and(mask, cv2.compare(sv, float(math.floor(chroma_max * 255.0 + 1e-9)), cv2.CMP_LE))
 
 
-def border_fraction(hsv: np.ndarray, mask: np.ndarray) -> float:
+def border_fraction(v: np.ndarray, mask: np.ndarray) -> float:
     """Share of the lit pixels (V >= 1) of the image's border band that the mask holds."""
     b = BORDER_PX
-    bands = [(mask[:b], hsv[:b, :, 2]), (mask[-b:], hsv[-b:, :, 2]), (mask[b:-b, :b], hsv[b:-b, :b, 2]),
-             (mask[b:-b, -b:], hsv[b:-b, -b:, 2])]
+    bands = [(mask[:b], v[:b]), (mask[-b:], v[-b:]), (mask[b:-b, :b], v[b:-b, :b]), (mask[b:-b, -b:], v[b:-b, -b:])]
     lit = sum(cv2.countNonZero(v) for _, v in bands)
     return sum(cv2.countNonZero(m) for m, _ in bands) / max(lit, 1)
 
@@ -116,24 +118,24 @@ def _ring_index(h: int, w: int) -> np.ndarray:
     return r
 
 
-def _small_v(hsv: np.ndarray) -> np.ndarray:
-    H, W = hsv.shape[:2]
-    return cv2.resize(hsv[..., 2], (max(1, W // 8), max(1, H // 8)), interpolation=cv2.INTER_AREA).astype(np.float32)
+def _small_v(v: np.ndarray) -> np.ndarray:
+    H, W = v.shape
+    return cv2.resize(v, (max(1, W // 8), max(1, H // 8)), interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def unlit_periphery(hsv: np.ndarray, ratio: float) -> np.ndarray | None:
+def unlit_periphery(v: np.ndarray, ratio: float) -> np.ndarray | None:
     """(H, W) uint8 0/255: where the endoscope's vignette leaves the image dark (its rings'
     median brightness, `radial_median` at 1/8 resolution, below `ratio` x the central quarter's);
     None when nothing is (or ratio <= 0). The dark, unsaturated corners pass the saturation test."""
     if ratio <= 0:
         return None
-    v = _small_v(hsv)
-    h, w = v.shape
+    small = _small_v(v)
+    h, w = small.shape
     central = _ring_index(h, w).reshape(h, w) <= 0.25 * min(h, w)
-    dark = radial_median(v) < ratio * float(np.median(v[central]))
+    dark = radial_median(small) < ratio * float(np.median(small[central]))
     if not dark.any():
         return None
-    return cv2.resize(dark.astype(np.uint8) * 255, (hsv.shape[1], hsv.shape[0]), interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(dark.astype(np.uint8) * 255, (v.shape[1], v.shape[0]), interpolation=cv2.INTER_NEAREST)
 
 
 #: grey levels below which a brightness difference from a grey background is sensor and JPEG noise
@@ -159,7 +161,7 @@ def fill_holes(mask: np.ndarray, close_px: int) -> np.ndarray:
     return cv2.drawContours(m, holes, -1, 255, thickness=cv2.FILLED) if holes else m
 
 
-def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: float, sat: int,
+def grey_background(s: np.ndarray, v: np.ndarray, mask: np.ndarray, border: float, contrast: float, sat: int,
                     fill_px: int = 0) -> np.ndarray:
     """Separate the tool from a white or grey background that the saturation mask took with it.
 
@@ -173,26 +175,26 @@ def grey_background(hsv: np.ndarray, mask: np.ndarray, border: float, contrast: 
     are noise. Last the holes the light metal leaves are filled (`fill_holes` with `fill_px`, 0: off).
     (H, W) uint8 in and out; the mask unchanged when the background is saturated or border <= 0.
     """
-    if border <= 0 or border_fraction(hsv, mask) <= border:
+    if border <= 0 or border_fraction(v, mask) <= border:
         return mask
     H, W = mask.shape
-    v = _small_v(hsv)
-    low = cv2.resize(mask, (v.shape[1], v.shape[0]), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
-    bg = _smooth_background(v, low, contrast)
-    ring = radial_median(v)
+    small = _small_v(v)
+    low = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+    bg = _smooth_background(small, low, contrast)
+    ring = radial_median(small)
     # the field stop's falloff is steeper than a quadratic: where the rings' brightness is darker
     # and nearer the cell's own, it is the background's
-    bg = np.where((ring < bg) & (np.abs(v - ring) < np.abs(v - bg)), ring, bg)
+    bg = np.where((ring < bg) & (np.abs(small - ring) < np.abs(small - bg)), ring, bg)
     bgf = cv2.resize(bg, (W, H), interpolation=cv2.INTER_LINEAR)
-    vf = hsv[..., 2].astype(np.float32)
+    vf = v.astype(np.float32)
     differs = cv2.compare(cv2.absdiff(vf, bgf), np.maximum(bgf * contrast, GREY_NOISE), cv2.CMP_GT)
-    chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
+    chroma = cv2.multiply(s, v, dtype=cv2.CV_32F, scale=1.0 / 255.0)
     grey = cv2.compare(chroma, np.maximum(vf, 96.0) * (sat / 255.0), cv2.CMP_LE)
-    lit = cv2.compare(hsv[..., 2], 0, cv2.CMP_GT)
+    lit = cv2.compare(v, 0, cv2.CMP_GT)
     return fill_holes(cv2.bitwise_and(cv2.bitwise_and(differs, grey), lit), fill_px)
 
 
-def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_width: int, specular_v: int,
+def filter_components(mask: np.ndarray, s: np.ndarray, v: np.ndarray, min_area: int, min_width: int, specular_v: int,
                       chroma_max: float, unlit: np.ndarray | None = None) -> np.ndarray:
     """Drop the blobs (outer contours, filled: cheaper than labelling every pixel) of a (H, W) uint8
     mask that are not tool: smaller than `min_area` px; nowhere `min_width` px wide (suture
@@ -206,7 +208,7 @@ def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_widt
     if min_width > 1 or specular_v > 0 or chroma_max > 0 or unlit is not None:
         k = disk(min_width) if min_width > 1 else None
         for c in contours:
-            if cv2.contourArea(c) >= min_area and not _looks_like_tool(c, mask, hsv, k, min_width, specular_v, chroma_max,
+            if cv2.contourArea(c) >= min_area and not _looks_like_tool(c, mask, s, v, k, min_width, specular_v, chroma_max,
                                                                         unlit):
                 drop.append(c)
     if drop:
@@ -214,7 +216,7 @@ def filter_components(mask: np.ndarray, hsv: np.ndarray, min_area: int, min_widt
     return mask
 
 
-def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, hsv: np.ndarray, k_width: np.ndarray | None, min_width: int,
+def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, s: np.ndarray, v: np.ndarray, k_width: np.ndarray | None, min_width: int,
                      specular_v: int, chroma_max: float, unlit: np.ndarray | None) -> bool:
     """filter_components' shape and colour tests on one blob, computed on its bounding box."""
     x, y, w, h = cv2.boundingRect(contour)
@@ -228,11 +230,11 @@ def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, hsv: np.ndarray, k_w
         core = cv2.erode(blob, k_width, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         if cv2.countNonZero(core) < min_width * min_width:
             return False
-    box = hsv[y:y + h, x:x + w]
-    if specular_v > 0 and cv2.countNonZero(cv2.bitwise_and(cv2.compare(box[..., 2], specular_v, cv2.CMP_GE), blob)) >= 0.5 * n:
+    bs, bv = s[y:y + h, x:x + w], v[y:y + h, x:x + w]
+    if specular_v > 0 and cv2.countNonZero(cv2.bitwise_and(cv2.compare(bv, specular_v, cv2.CMP_GE), blob)) >= 0.5 * n:
         return False
     if chroma_max > 0:
-        chroma = cv2.multiply(box[..., 1], box[..., 2], dtype=cv2.CV_32F, scale=1.0 / 255.0)
+        chroma = cv2.multiply(bs, bv, dtype=cv2.CV_32F, scale=1.0 / 255.0)
         if cv2.mean(chroma, mask=blob)[0] > chroma_max:
             return False
     return True
@@ -243,7 +245,7 @@ def _looks_like_tool(contour: np.ndarray, mask: np.ndarray, hsv: np.ndarray, k_w
 ROI_MARGIN = 64
 
 
-def refine_edges(hsv: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
+def refine_edges(s: np.ndarray, v: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
     """Grow the mask to the 50 % chroma edge. Saturation is biased at a dark tool's edge (a blend of
     a dark grey and a bright colour is nearly as saturated as the colour), so the mask is 1-1.5 px
     too narrow; chroma (max - min of B, G, R) blends linearly, so the mask grows, within the kernel
@@ -259,15 +261,15 @@ def refine_edges(hsv: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: 
     x0, y0 = max(0, (x - m) // 4 * 4), max(0, (y - m) // 4 * 4)
     x1, y1 = min(W, -(-(x + w + m) // 4) * 4), min(H, -(-(y + h + m) // 4) * 4)
     if (x1 - x0) * (y1 - y0) >= 0.8 * W * H:
-        return _refine_edges_full(hsv, mask, edge_chroma, k_edge)
+        return _refine_edges_full(s, v, mask, edge_chroma, k_edge)
     out = mask.copy()
-    out[y0:y1, x0:x1] = _refine_edges_full(hsv[y0:y1, x0:x1], mask[y0:y1, x0:x1], edge_chroma, k_edge)
+    out[y0:y1, x0:x1] = _refine_edges_full(s[y0:y1, x0:x1], v[y0:y1, x0:x1], mask[y0:y1, x0:x1], edge_chroma, k_edge)
     return out
 
 
-def _refine_edges_full(hsv: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
-    # chroma = max - min of B, G, R = S * V / 255 (one multiply instead of a split and four max/min)
-    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+def _refine_edges_full(s: np.ndarray, v: np.ndarray, mask: np.ndarray, edge_chroma: float, k_edge: np.ndarray) -> np.ndarray:
+    # chroma = max - min of B, G, R = S * V / 255 (one multiply instead of four max/min of B, G, R)
+    chroma = cv2.multiply(s, v, scale=1.0 / 255.0)
     H, W = mask.shape
     small = (max(1, W // 4), max(1, H // 4))
     bg = cv2.compare(cv2.resize(mask, small, interpolation=cv2.INTER_AREA), 128, cv2.CMP_LT)

@@ -32,6 +32,9 @@ def project_point(p: np.ndarray, theta: float, rho: float) -> np.ndarray:
 #: least prior_offset_px): the hand-eye error in pixels grows as the tool nears the camera, as the
 #: shaft's width does, and reaches about two widths (15 mm against an 8 mm shaft)
 PRIOR_OFFSET_WIDTHS = 2.0
+#: how far (rad) a Hough candidate may lie beyond the prior's angle: its 1-degree cell and the least-squares
+#: refinement of its run
+HOUGH_MARGIN = math.radians(3.0)
 
 
 def separation(lines: np.ndarray, shape: tuple[int, ...]) -> float:
@@ -51,34 +54,52 @@ class ExpectedEdges:
     angle: float
     offset: float
 
-    def gaps(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
-        """(2, 2): per expected edge, |angle difference| (rad) and |offset| (px) at point p."""
-        out = np.empty((2, 2))
-        for i, (te, re) in enumerate(self.lines):
-            tb, rb = same_branch(theta, rho, float(te))
-            out[i] = abs(tb - te), abs(line_offset(p, tb, rb) - line_offset(p, float(te), float(re)))
-        return out
+    def __post_init__(self) -> None:
+        # plain floats: these tests run for every candidate line, and numpy scalars cost more than the math
+        object.__setattr__(self, "_edges", tuple((float(t), float(r)) for t, r in np.asarray(self.lines)))
+
+    def gaps(self, theta: float, rho: float, p: np.ndarray) -> tuple[tuple[float, float], ...]:
+        """Per expected edge, (|angle difference| (rad), |offset| (px) at point p)."""
+        x, y = float(p[0]), float(p[1])
+        out = []
+        for te, re in self._edges:
+            tb, rb = same_branch(theta, rho, te)
+            found = x * math.cos(tb) + y * math.sin(tb) - rb
+            out.append((abs(tb - te), abs(found - (x * math.cos(te) + y * math.sin(te) - re))))
+        return tuple(out)
 
     def may_be_near(self, theta: float) -> bool:
         """Whether a Hough candidate's angle lies within `angle` (and the 1-degree cell's margin and
-        its least-squares refinement, 3 degrees) of an expected edge's: cheaper than its run."""
-        margin = self.angle + math.radians(3.0)
-        return any(abs(same_branch(theta, 0.0, float(te))[0] - te) <= margin for te in self.lines[:, 0])
+        its least-squares refinement, HOUGH_MARGIN) of an expected edge's: cheaper than its run."""
+        margin = self.angle + HOUGH_MARGIN
+        return any(abs(same_branch(theta, 0.0, te)[0] - te) <= margin for te, _ in self._edges)
 
-    def near(self, theta: float, rho: float, p: np.ndarray) -> np.ndarray:
-        """(2,) whether the line lies near each expected edge."""
-        g = self.gaps(theta, rho, p)
-        return (g[:, 0] <= self.angle) & (g[:, 1] <= self.offset)
+    def hough_cells(self, cells: int = 180) -> np.ndarray:
+        """(cells,) bool: the Hough angle cells (k * pi / cells, k = 0..cells-1) that `may_be_near`
+        can accept, plus one cell either side; HoughLines need not vote in the others."""
+        k = np.arange(cells) * (math.pi / cells)
+        ok = np.zeros(cells, bool)
+        margin = self.angle + HOUGH_MARGIN + math.pi / cells
+        for te, _ in self._edges:
+            d = np.abs(k - te % math.pi)
+            ok |= np.minimum(d, math.pi - d) <= margin
+        return ok
+
+    def near(self, theta: float, rho: float, p: np.ndarray) -> tuple[bool, bool]:
+        """Whether the line lies near each expected edge."""
+        return tuple(a <= self.angle and o <= self.offset for a, o in self.gaps(theta, rho, p))  # type: ignore[return-value]
 
     def pair_fits(self, l1: tuple[float, float], l2: tuple[float, float], p: np.ndarray) -> bool:
         """Whether edge 1 and edge 2 lie near the two expected edges, one each, edge 2 on the
         side of edge 1 that its expected edge is (a hand-eye error moves both edges together)."""
         n1, n2 = self.near(*l1, p), self.near(*l2, p)
         for a, b in ((0, 1), (1, 0)):
-            ta, ra = float(self.lines[a, 0]), float(self.lines[a, 1])
-            tb, rb = same_branch(float(self.lines[b, 0]), float(self.lines[b, 1]), ta)
+            if not (n1[a] and n2[b]):
+                continue
+            ta, ra = self._edges[a]
+            tb, rb = same_branch(*self._edges[b], ta)
             # both found edges on the expected edge's theta branch, so that the two sides compare
             side = line_offset(p, *same_branch(l2[0], l2[1], ta)) - line_offset(p, *same_branch(l1[0], l1[1], ta))
-            if n1[a] and n2[b] and (line_offset(p, tb, rb) - line_offset(p, ta, ra)) * side > 0:
+            if (line_offset(p, tb, rb) - line_offset(p, ta, ra)) * side > 0:
                 return True
         return False

@@ -32,6 +32,7 @@ call works on SD and HD masks.
 With `expected`, the two edges projected from the kinematics (`dvrkds.tool.shaft_lines`), the
 edges may converge by the expected edges' angle plus a margin (instead of the bounds of 3 and 5), and
 each found edge must lie near its own expected one, on the same side (the hand-eye error's reach).
+The Hough transform then votes only in the angle cells such edges can have (a sixth of them or so).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import cv2
 import numpy as np
 
 from dvrkds.vision.line_prior import PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, same_branch, separation
+from dvrkds.vision.mask_edges import canny_box, canny_near_mask, hough_lines
 
 
 @dataclass(frozen=True)
@@ -73,30 +75,36 @@ class _Px:
         return cls(s, max(1.0, s), max(2, int(round(min_run_px * s))), min_separation_px * s)
 
 
-def _run_from_border(pts: np.ndarray, d: np.ndarray, theta: float, on_border: np.ndarray, dist: float,
-                     gap: float) -> np.ndarray | None:
-    """Edge points within `dist` of a line (`d`: their distances to it), the contiguous run of
-    them that reaches the image border (`on_border`: per point, whether it lies on it), ordered
-    from the border inwards."""
-    c, s = math.cos(theta), math.sin(theta)
-    sel = d < dist
-    near = pts[sel]
-    if len(near) < 2:
-        return None
-    t = -near[:, 0] * s + near[:, 1] * c  # position along the line
-    order = np.argsort(t)
-    near, t, edge = near[order], t[order], on_border[sel][order]
-    breaks = np.flatnonzero(np.diff(t) > gap)
-    starts = np.concatenate(([0], breaks + 1))
-    ends = np.concatenate((breaks + 1, [len(t)]))
-    ends -= 1  # last point of each run
-    at_start, at_end = edge[starts], edge[ends]
-    length = np.where(at_start | at_end, ends + 1 - starts, 0)
-    j = int(np.argmax(length))  # the longest run that touches the border (the first of equals)
-    if length[j] == 0:
-        return None
-    run = near[starts[j]:ends[j] + 1]
-    return run if at_start[j] else run[::-1]  # from the border inwards
+def _runs_from_border(pts: np.ndarray, dist: np.ndarray, theta: np.ndarray, on_border: np.ndarray, max_dist: float,
+                      gap: float) -> list[np.ndarray | None]:
+    """Per candidate line c (column c of dist (N, C), the N edge points' distances to the lines;
+    theta (C,)): its edge points within `max_dist`, the contiguous run of them (no step along the line
+    over `gap`) that reaches the image border (`on_border` (N,): per point, whether it lies on it),
+    ordered from the border inwards; the longest such run, the first along the line of equals; None
+    when there is none. Every line at once: sorted by (line, position along it), ties in point order."""
+    runs: list[np.ndarray | None] = [None] * dist.shape[1]
+    line, point = np.nonzero((dist < max_dist).T)
+    if len(line) == 0:
+        return runs
+    t = -pts[point, 0] * np.sin(theta)[line] + pts[point, 1] * np.cos(theta)[line]  # position along the line
+    order = np.lexsort((t, line))
+    line, point, t = line[order], point[order], t[order]
+    starts = np.flatnonzero(np.concatenate(([True], (np.diff(t) > gap) | (line[1:] != line[:-1]))))
+    ends = np.concatenate((starts[1:], [len(t)])) - 1  # last point of each run
+    edge = on_border[point]
+    at_start = edge[starts]
+    length = np.where(at_start | edge[ends], ends + 1 - starts, 0)
+    run_line = line[starts]
+    pick = np.lexsort((starts, -length, run_line))  # per line: the longest run first, then the earliest
+    best = pick[np.concatenate(([True], run_line[pick][1:] != run_line[pick][:-1]))]
+    points_per_line = np.bincount(line, minlength=dist.shape[1])
+    for j in best:
+        k = int(run_line[j])
+        if length[j] == 0 or points_per_line[k] < 2:
+            continue
+        run = pts[point[starts[j]:ends[j] + 1]]
+        runs[k] = run if at_start[j] else run[::-1]  # from the border inwards
+    return runs
 
 
 def _fit(points: np.ndarray) -> tuple[float, float]:
@@ -146,48 +154,16 @@ def _grow_fit(run: np.ndarray, min_points: int, step_px: float, look: int,
     return run[:k], th, rh
 
 
-#: margin (px) kept around the mask's box for Canny: its 3x3 Sobel and non-maximum suppression look
-#: one pixel further, so from two px on the edges equal those of the whole image
-CANNY_MARGIN = 2
-
-
-def _canny_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    """(x0, y0, x1, y1): the mask's bounding box plus CANNY_MARGIN, the whole image when that box
-    is most of it; None for an empty mask."""
-    x, y, w, h = cv2.boundingRect(mask)  # of the non-zero pixels
-    if w == 0:
-        return None
-    H, W = mask.shape
-    m = CANNY_MARGIN
-    x0, y0, x1, y1 = max(0, x - m), max(0, y - m), min(W, x + w + m), min(H, y + h + m)
-    return (0, 0, W, H) if (x1 - x0) * (y1 - y0) > 0.8 * W * H else (x0, y0, x1, y1)
-
-
-def _canny_near_mask(mask: np.ndarray, low: float, high: float,
-                     box: tuple[int, int, int, int] | None = None) -> np.ndarray:
-    """cv2.Canny of the whole mask, computed on its bounding box (plus CANNY_MARGIN) only: the edges
-    of a binary mask lie on its boundary, and the rest of the image is blank. box: `_canny_box(mask)`."""
-    box = _canny_box(mask) if box is None else box
-    if box is None:
-        return np.zeros_like(mask)
-    x0, y0, x1, y1 = box
-    if (x1 - x0, y1 - y0) == (mask.shape[1], mask.shape[0]):
-        return cv2.Canny(mask, low, high)
-    edges = np.zeros_like(mask)
-    edges[y0:y1, x0:x1] = cv2.Canny(np.ascontiguousarray(mask[y0:y1, x0:x1]), low, high)
-    return edges
-
-
 def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_threshold: int, candidates: int, px: _Px,
-                border_px: float, exit_band: int):
+                border_px: float, exit_band: int, cells: np.ndarray | None = None):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border;
     border_px: how near the frame a run's end counts as on it; exit_band: how near the frame the mask
-    must reach (`_border_pixels`)."""
-    box = _canny_box(mask)
+    must reach (`_border_pixels`); cells: the Hough angle cells to vote in (`hough_lines`)."""
+    box = canny_box(mask)
     if box is None:
         return None
-    edges = _canny_near_mask(mask, canny_low, canny_high, box)
-    found = cv2.HoughLines(edges, 1, math.pi / 180, max(1, int(round(hough_threshold * px.length))))
+    edges = canny_near_mask(mask, canny_low, canny_high, box)
+    found = hough_lines(edges, max(1, int(round(hough_threshold * px.length))), cells)
     if found is None:
         return None
     H, W = mask.shape
@@ -199,7 +175,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     if nz is None:
         return None
     pts = nz.reshape(-1, 2).astype(np.float64) + (x0, y0)  # (x, y) in row-major order, as np.nonzero gives
-    found = found[:candidates, 0, :].astype(np.float64)
+    found = found[:candidates]
     # distinct lines only (HoughLines returns the same edge from neighbouring cells)
     near = (np.abs(found[:, None, 0] - found[None, :, 0]) < 3.0 * px.length) & (np.abs(found[:, None, 1] - found[None, :, 1]) < 0.03)
     keep: list[int] = []
@@ -212,26 +188,25 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
 
 
 class _BorderRuns:
-    """The run from the border of each candidate line, computed on demand (most are never needed)
-    and kept for the second pass. `order` lists the candidates by their count of nearby edge pixels,
-    an upper bound of their run's length, most first."""
+    """The run from the border of each candidate line (all at once: cheaper than one by one, and
+    most are needed) and their fits, kept for the further passes. `bound` is each run's length (0:
+    none), which bounds the length of its fit; `order` lists the candidates by it, most first."""
 
     def __init__(self, pts: np.ndarray, cand: np.ndarray, size: tuple[int, int], px: _Px, border_px: float) -> None:
         self.pts, self.cand, self.size, self.px = pts, cand, size, px
-        self.dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0]) if len(cand) else None
-        self.bound = (self.dist < 2.5 * px.noise).sum(axis=0) if len(cand) else np.zeros(0, int)
-        self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
-        self._runs: dict[int, np.ndarray | None] = {}
         self._fits: dict[tuple, tuple[np.ndarray, float, float]] = {}
-        W, H = size
-        b = border_px  # within this of the frame: on the border
-        self.on_border = (pts[:, 0] < b) | (pts[:, 1] < b) | (pts[:, 0] > W - 1 - b) | (pts[:, 1] > H - 1 - b)
+        self._near: dict[tuple, bool] = {}
+        self._runs: list[np.ndarray | None] = []
+        if len(cand):
+            W, H = size
+            b = border_px  # within this of the frame: on the border
+            on_border = (pts[:, 0] < b) | (pts[:, 1] < b) | (pts[:, 0] > W - 1 - b) | (pts[:, 1] > H - 1 - b)
+            dist = np.abs(pts @ np.stack((np.cos(cand[:, 1]), np.sin(cand[:, 1]))) - cand[:, 0])
+            self._runs = _runs_from_border(pts, dist, cand[:, 1], on_border, 2.5 * px.noise, 4.0 * px.length)
+        self.bound = np.array([0 if r is None else len(r) for r in self._runs], int)
+        self.order = [int(k) for k in np.argsort(-self.bound, kind="stable")]
 
     def run(self, k: int) -> np.ndarray | None:
-        if k not in self._runs:
-            px = self.px
-            self._runs[k] = _run_from_border(self.pts, self.dist[:, k], float(self.cand[k, 1]), self.on_border,
-                                             2.5 * px.noise, 4.0 * px.length)
         return self._runs[k]
 
     def fit(self, k: int, min_points: int, step: float, look: int) -> tuple[np.ndarray, float, float]:
@@ -241,6 +216,14 @@ class _BorderRuns:
             self._fits[key] = _grow_fit(self.run(k), min_points, step, look)
         return self._fits[key]
 
+    def fit_is_near(self, k: int, min_points: int, step: float, look: int, prior: ExpectedEdges) -> bool:
+        """Whether `fit(k, ...)` lies near an expected edge of the prior, kept likewise."""
+        key = (k, min_points, step, look)
+        if key not in self._near:
+            run, th, rh = self.fit(*key)
+            self._near[key] = any(prior.near(th, rh, run.mean(axis=0)))
+        return self._near[key]
+
 
 def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: np.ndarray, runs: _BorderRuns, px: _Px,
                       max_angle: float, min_support: int, prior: ExpectedEdges | None) -> ShaftLines:
@@ -249,9 +232,9 @@ def _shaft_lines_once(step_px: float, mask: np.ndarray, pts: np.ndarray, found: 
     pixels each edge needs (px at the mask's size)."""
     min_run, step = px.min_run, step_px * px.noise
     min_points, look = max(4, int(round(16 * px.length))), max(4, int(round(8 * px.length)))
-    # edge 1: the longest straight run (the first candidate of equals). A line's nearby edge pixels
-    # bound its run's length, and _grow_fit never lengthens a run: so candidates are visited by
-    # that bound and the search stops once no rest can beat the best.
+    # edge 1: the longest straight run (the first candidate of equals). _grow_fit never lengthens a
+    # run: so candidates are visited by their run's length and the search stops once no rest can
+    # beat the best.
     # With a prior, when no second edge pairs with it, the next longest first edge near an expected
     # edge is tried (a close-up's jaws leave the image too, and their edge may be the longest run).
     tried: set[int] = set()
@@ -286,12 +269,9 @@ def _first_edge(runs: "_BorderRuns", min_run: int, min_points: int, step: float,
             continue
         if prior is not None and not prior.may_be_near(float(runs.cand[k, 1])):
             continue
-        raw = runs.run(k)
-        if raw is None or len(raw) < min_run or (first is not None and len(raw) < first[0]):
+        if prior is not None and not runs.fit_is_near(k, min_points, step, look, prior):
             continue
         run, th, rh = runs.fit(k, min_points, step, look)
-        if prior is not None and not prior.near(th, rh, run.mean(axis=0)).any():
-            continue
         if len(run) >= min_run and (first is None or len(run) > first[0] or (len(run) == first[0] and k < first_k)):
             first, first_k = (len(run), th, rh, run), k
     return None if first is None else (first, first_k)
@@ -310,22 +290,30 @@ def _second_edge(first: tuple[int, float, float, np.ndarray], mask: np.ndarray, 
     lo, hi = float(t_run.min()), float(t_run.max())
     span = pts[(along >= lo - 2 * px.length) & (along <= hi + 2 * px.length)]
     c1 = run1.mean(axis=0)
+    off1 = line_offset(c1, t1, r1)
+    cands = [c for c in _distinct_near_parallel(found, t1, max_angle, 3.0 * px.length)
+             if abs(line_offset(c1, c[2], c[3]) - off1) >= sep]
+    if not cands:
+        return INVALID
+    need = max(min_run // 2, 0.3 * n1)
+    # the first selection of every candidate at once: most have too few edge pixels along the run
+    rho0, theta0 = np.array([c[0] for c in cands]), np.array([c[1] for c in cands])
+    close0 = np.abs(span[:, :1] * np.cos(theta0) + span[:, 1:] * np.sin(theta0) - rho0) < 2.5 * px.noise
     best = None
-    for rho, theta, tb, rb in _distinct_near_parallel(found, t1, max_angle, 3.0 * px.length):
-        if abs(line_offset(c1, tb, rb) - line_offset(c1, t1, r1)) < sep:
-            continue
-        th, rh, sel = float(theta), float(rho), None
-        for dist in (2.5, 1.5, 1.5):
+    for j in np.flatnonzero(close0.sum(axis=0) >= need):
+        sel = span[close0[:, j]]
+        th, rh = _fit(sel)
+        for dist in (1.5, 1.5):
             d = np.abs(span[:, 0] * math.cos(th) + span[:, 1] * math.sin(th) - rh)
             sel = span[d < dist * px.noise]
-            if len(sel) < max(min_run // 2, 0.3 * n1):
+            if len(sel) < need:
                 sel = None
                 break
             th, rh = _fit(sel)
         if sel is None:
             continue
         tb2, rb2 = same_branch(th, rh, t1)
-        if abs(tb2 - t1) > max_angle or abs(line_offset(c1, tb2, rb2) - line_offset(c1, t1, r1)) < sep:
+        if abs(tb2 - t1) > max_angle or abs(line_offset(c1, tb2, rb2) - off1) < sep:
             continue
         mid = (c1 + project_point(c1, tb2, rb2)) / 2
         if not _inside(mask, mid):
@@ -448,12 +436,14 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
             prior = ExpectedEdges(e, math.radians(prior_angle_deg), reach)
             tb, _ = same_branch(float(e[1, 0]), float(e[1, 1]), float(e[0, 0]))
             bounds = [(abs(tb - float(e[0, 0])) + math.radians(prior_margin_deg), 0)]
+    cells = None
     if prior is not None:
         border, exit_band = PRIOR_BORDER_PX * px.length, max(1, int(round(PRIOR_BORDER_PX * px.length)))
+        cells = prior.hough_cells()
     else:
         border, exit_band = 3.0 * px.noise, 1
     for m in _with_smoothed(mask, px):
-        prep = _candidates(m, canny_low, canny_high, hough_threshold, candidates, px, border, exit_band)
+        prep = _candidates(m, canny_low, canny_high, hough_threshold, candidates, px, border, exit_band, cells)
         if prep is None:
             continue
         for max_angle, min_support in bounds:

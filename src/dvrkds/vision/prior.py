@@ -79,24 +79,24 @@ def shift_prior(prior: np.ndarray, dx: int, dy: int) -> np.ndarray:
                           borderMode=cv2.BORDER_REPLICATE)
 
 
-def colour_veto(hsv: np.ndarray, candidate: np.ndarray, tool: np.ndarray, background: np.ndarray,
+def colour_veto(sat: np.ndarray, val: np.ndarray, candidate: np.ndarray, tool: np.ndarray, background: np.ndarray,
                 ratio: float, k_open: np.ndarray | None) -> np.ndarray:
     """Per-image colour models of tool and background: (S, V) histograms of the `candidate` pixels
     inside the prior (`tool`) and of the pixels outside the dilated prior (`background`). A
     candidate pixel goes when its colour is more than `ratio` times as frequent in the background
     as in the tool (a white drape, pale tissue, a highlight next to the tool), in patches that an
     opening with `k_open` keeps. All masks (h, w) uint8
-    0/255 over the same ROI as hsv; returns the kept candidate pixels."""
+    0/255 over the same ROI as the S and V planes sat, val; returns the kept candidate pixels."""
     fg = cv2.bitwise_and(candidate, tool)
     n_fg, n_bg = cv2.countNonZero(fg), cv2.countNonZero(background)
     if n_fg < 50 or n_bg < 50:
         return candidate
     rng = [0, 256, 0, 256]
-    h_fg = cv2.calcHist([hsv], [1, 2], fg, [BINS, BINS], rng) / n_fg
-    h_bg = cv2.calcHist([hsv], [1, 2], background, [BINS, BINS], rng) / n_bg
+    h_fg = cv2.calcHist([sat, val], [0, 1], fg, [BINS, BINS], rng) / n_fg
+    h_bg = cv2.calcHist([sat, val], [0, 1], background, [BINS, BINS], rng) / n_bg
     # a bin holding a few background pixels (a tool edge's blend) says nothing: only common background colours go
     lut = np.where((h_bg > ratio * h_fg) & (h_bg > MIN_BG_SHARE), 0, 255).astype(np.float32)
-    ok = cv2.calcBackProject([hsv], [1, 2], lut, rng, 1.0)
+    ok = cv2.calcBackProject([sat, val], [0, 1], lut, rng, 1.0)
     veto = cv2.bitwise_and(candidate, cv2.bitwise_not(ok))
     if k_open is not None:  # the blended rim of a tool's edge is not background: only wide patches go
         veto = cv2.morphologyEx(veto, cv2.MORPH_OPEN, k_open)
@@ -105,11 +105,11 @@ def colour_veto(hsv: np.ndarray, candidate: np.ndarray, tool: np.ndarray, backgr
     return cv2.bitwise_and(candidate, cv2.bitwise_not(veto))
 
 
-def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px: int, max_shift_px: float,
+def apply_prior(sat: np.ndarray, val: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px: int, max_shift_px: float,
                 min_overlap: float, bg_ratio: float, min_area: int, k_open: np.ndarray | None,
                 k_close: np.ndarray | None) -> np.ndarray:
-    """The colour mask made consistent with the prior. hsv (H, W, 3), mask (H, W) uint8 0/255 (the
-    colour model's), prior (H, W) bool, the raw rendered silhouette. The prior is moved to the
+    """The colour mask made consistent with the prior. sat, val (H, W): the S and V planes; mask
+    (H, W) uint8 0/255 (the colour model's), prior (H, W) bool, the raw rendered silhouette. The prior is moved to the
     colour evidence (`align_prior` within `max_shift_px` at REF_WIDTH px, scaled with the width;
     ring: dilate_px / 2 to 2 dilate_px); the region is the moved prior dilated by `dilate_px` (the
     rest of its error: rotation, scale, the jaws' angle, the alignment's step). Within it the colour
@@ -130,17 +130,17 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
     dx, dy = align_prior(mask, p8, shift, (0.5 * dilate_px, 2.0 * dilate_px))
     p8 = shift_prior(p8, dx, dy)
     reach = CROSSING_REACH * dilate_px
-    roi = prior_roi(p8, int(dilate_px + reach) + 16)
+    roi = prior_roi(p8, int(dilate_px / 0.95) + 2)  # cv2's 3x3 distance is up to 5 % short of the Euclidean
     if roi is None:
         return out
-    near = np.full(mask.shape, np.inf, np.float32)  # distance to the moved prior (px), inf beyond the ROI
-    near[roi] = cv2.distanceTransform(cv2.bitwise_not(p8[roi]), cv2.DIST_L2, 3)
-    region = cv2.compare(near, float(dilate_px), cv2.CMP_LE)
+    region = np.zeros_like(mask)  # within dilate_px of the moved prior (its distance transform on the ROI only)
+    region[roi] = cv2.compare(cv2.distanceTransform(cv2.bitwise_not(p8[roi]), cv2.DIST_L2, 3), float(dilate_px), cv2.CMP_LE)
+    near = None  # the distance to the moved prior up to the crossing reach: for the merged blobs only
     cand = mask
     if bg_ratio > 0:
         cand = mask.copy()
         m = cv2.bitwise_and(mask[roi], region[roi])
-        kept = colour_veto(hsv[roi], m, p8[roi], cv2.bitwise_not(region[roi]), bg_ratio, k_open)
+        kept = colour_veto(sat[roi], val[roi], m, p8[roi], cv2.bitwise_not(region[roi]), bg_ratio, k_open)
         if kept is not m and k_close is not None:
             kept = cv2.bitwise_and(cv2.morphologyEx(kept, cv2.MORPH_CLOSE, k_close), m)
         cand[roi] = cv2.bitwise_or(cv2.bitwise_and(mask[roi], cv2.bitwise_not(region[roi])), kept)
@@ -160,6 +160,7 @@ def apply_prior(hsv: np.ndarray, mask: np.ndarray, prior: np.ndarray, dilate_px:
         outside = cv2.bitwise_and(blob, cv2.bitwise_not(region[box]))
         if cv2.countNonZero(outside) > MERGED_SHARE * cv2.countNonZero(blob):
             axis = _principal_axis(cv2.moments(p8, binaryImage=True))[0] if axis is None else axis
+            near = _distance_within(p8, int(dilate_px + reach) + 16) if near is None else near
             blob = cv2.bitwise_and(blob, region[box])
             blob = cv2.bitwise_and(blob, cv2.bitwise_not(crossing_bands(outside, near[box], reach, axis, min_area)))
             blob = _pieces_on(blob, p8[box], max(1, min_area // 4))
@@ -220,6 +221,15 @@ def crossing_bands(outside: np.ndarray, near: np.ndarray, reach: float, axis: np
         a, b = np.round(centre - span * d).astype(int), np.round(centre + span * d).astype(int)
         cv2.line(bands, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 255, thickness=max(1, int(round(2 * half))))
     return bands
+
+
+def _distance_within(prior: np.ndarray, pad: int) -> np.ndarray:
+    """(H, W) float32: each pixel's distance (px) to the (H, W) uint8 prior, within `pad` px of its
+    box; inf beyond (the prior is not empty)."""
+    roi = prior_roi(prior, pad)
+    near = np.full(prior.shape, np.inf, np.float32)
+    near[roi] = cv2.distanceTransform(cv2.bitwise_not(prior[roi]), cv2.DIST_L2, 3)
+    return near
 
 
 def _pieces_on(mask: np.ndarray, prior: np.ndarray, min_area: int) -> np.ndarray:

@@ -88,33 +88,33 @@ class HsvSegmenter:
 
     def _segment(self, image: np.ndarray, p: Optional[np.ndarray]) -> np.ndarray:
         """`segment` at the image's own size; p: the prior as a bool mask, or None."""
-        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
-        mask, thr = saturation_mask(hsv, self.sat_min, self.sat_max)
-        mask = chroma_cap(hsv, mask, self.pixel_chroma_max)
-        mask = grey_background(hsv, mask, *self.grey_bg, thr, _scaled(self.grey_fill_px, image))
+        _, s, v = cv2.split(cv2.cvtColor(image, cv2.COLOR_BGR2HSV))  # the hue is not used
+        mask, thr = saturation_mask(s, v, self.sat_min, self.sat_max)
+        mask = chroma_cap(s, v, mask, self.pixel_chroma_max)
+        mask = grey_background(s, v, mask, *self.grey_bg, thr, _scaled(self.grey_fill_px, image))
         if self.k_open is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.k_open)
         if self.k_close is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self.k_close)
         if p is None:  # the colour model alone: its shape and colour tell tool from look-alikes
-            mask = filter_components(mask, hsv, self.min_area, self.min_width, self.specular_v, self.chroma_max,
-                                     unlit_periphery(hsv, self.vignette_ratio))
+            mask = filter_components(mask, s, v, self.min_area, self.min_width, self.specular_v, self.chroma_max,
+                                     unlit_periphery(v, self.vignette_ratio))
         else:  # the prior says which components are the tool
-            mask = filter_components(mask, hsv, self.min_area, 0, 0, 0.0)
+            mask = filter_components(mask, s, v, self.min_area, 0, 0, 0.0)
         if self.edge_chroma > 0 and self.k_edge is not None:
-            mask = refine_edges(hsv, mask, self.edge_chroma, self.k_edge)
+            mask = refine_edges(s, v, mask, self.edge_chroma, self.k_edge)
         if p is not None:
-            mask = apply_prior(hsv, mask, p, self.prior_dilate_px, self.prior_max_shift_px, self.prior_min_overlap,
+            mask = apply_prior(s, v, mask, p, self.prior_dilate_px, self.prior_max_shift_px, self.prior_min_overlap,
                                self.prior_bg_ratio, self.min_area, self.k_open, self.k_close)
         return mask
 
     ROI_MARGIN = ROI_MARGIN
 
-    def _refine_edges(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return refine_edges(hsv, mask, self.edge_chroma, self.k_edge)
+    def _refine_edges(self, s: np.ndarray, v: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return refine_edges(s, v, mask, self.edge_chroma, self.k_edge)
 
-    def _refine_edges_full(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return _refine_edges_full(hsv, mask, self.edge_chroma, self.k_edge)
+    def _refine_edges_full(self, s: np.ndarray, v: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return _refine_edges_full(s, v, mask, self.edge_chroma, self.k_edge)
 
 
 def _scaled(px: int, image: np.ndarray) -> int:

@@ -1,0 +1,62 @@
+"""Edges and straight lines of a binary mask: cv2.Canny on the mask's box only, cv2.HoughLines in
+chosen angle cells only (`dvrkds.vision.lines` finds the shaft edges with them)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+
+#: margin (px) kept around the mask's box for Canny: its 3x3 Sobel and non-maximum suppression look
+#: one pixel further, so from two px on the edges equal those of the whole image
+CANNY_MARGIN = 2
+
+
+def canny_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1): the mask's bounding box plus CANNY_MARGIN, the whole image when that box
+    is most of it; None for an empty mask."""
+    x, y, w, h = cv2.boundingRect(mask)  # of the non-zero pixels
+    if w == 0:
+        return None
+    H, W = mask.shape
+    m = CANNY_MARGIN
+    x0, y0, x1, y1 = max(0, x - m), max(0, y - m), min(W, x + w + m), min(H, y + h + m)
+    return (0, 0, W, H) if (x1 - x0) * (y1 - y0) > 0.8 * W * H else (x0, y0, x1, y1)
+
+
+def canny_near_mask(mask: np.ndarray, low: float, high: float,
+                    box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """cv2.Canny of the whole mask, computed on its bounding box (plus CANNY_MARGIN) only: the edges
+    of a binary mask lie on its boundary, and the rest of the image is blank. box: `canny_box(mask)`."""
+    box = canny_box(mask) if box is None else box
+    if box is None:
+        return np.zeros_like(mask)
+    x0, y0, x1, y1 = box
+    if (x1 - x0, y1 - y0) == (mask.shape[1], mask.shape[0]):
+        return cv2.Canny(mask, low, high)
+    edges = np.zeros_like(mask)
+    edges[y0:y1, x0:x1] = cv2.Canny(np.ascontiguousarray(mask[y0:y1, x0:x1]), low, high)
+    return edges
+
+
+def hough_lines(edges: np.ndarray, threshold: int, cells: np.ndarray | None) -> np.ndarray | None:
+    """cv2.HoughLines (1 px, 1 degree cells) as (L, 2) (rho, theta), most votes first; with `cells`
+    ((180,) bool, `ExpectedEdges.hough_cells`) voting in those angle cells only (one call per run of
+    them), which costs in proportion to their number. None when no line has `threshold` votes."""
+    step = math.pi / 180
+    if cells is None or cells.all():
+        found = cv2.HoughLines(edges, 1, step, threshold)
+        return None if found is None else found[:, 0, :].astype(np.float64)
+    k = np.flatnonzero(np.diff(np.concatenate(([0], cells.astype(np.int8), [0]))))
+    parts = []
+    for k0, k1 in zip(k[::2], k[1::2] - 1):  # each run of cells k0..k1
+        got = cv2.HoughLinesWithAccumulator(edges, 1, step, threshold, min_theta=k0 * step, max_theta=k1 * step)
+        if got is not None:
+            parts.append(got.reshape(-1, 3).astype(np.float64))
+    if not parts:
+        return None
+    lines = np.concatenate(parts)
+    # HoughLines' order: votes, then the lower angle cell, then the lower rho
+    return lines[np.lexsort((lines[:, 0], lines[:, 1], -lines[:, 2])), :2]
