@@ -4,12 +4,14 @@ observation, and the stage's handling of bad input (one line, the other trajecto
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import yaml
 
 from test_labels_common import ROOT, copy_workspace, engine_workspace, run_dvrkds, stage_settings
 
@@ -169,34 +171,60 @@ def test_marker_never_visible_is_one_line_naming_tool(tmp_path):
     assert "\n" not in msg and str(bad) in msg and "jaw_2" in msg and "never visible" in msg
 
 
-@pytest.mark.parametrize("what", ["missing_tracker", "malformed_registration", "renamed_tool", "unknown_set"])
-def test_stage_bad_input_fails_that_trajectory_alone(tmp_path, what):
-    ws = copy_workspace(engine_workspace(), tmp_path / "ws")
-    if what == "missing_tracker":
-        (ws / "calib/novel/tracker.yaml").unlink()
-        expect = ["calib/novel/tracker.yaml"]
-    elif what == "malformed_registration":
-        (ws / "calib/novel/registration.yaml").write_text("tool: LARGE_NEEDLE_DRIVER_400006\nT_ecm_psm: {rows: 4, cols: 4, data: [1, 2]}\n")
-        expect = ["registration.yaml", "T_ecm_psm"]
-    elif what == "renamed_tool":
-        p = ws / "calib/novel/tracker.yaml"
-        p.write_text(p.read_text().replace("jaw_2: jaw_2", "jaw_2: jaw_9"))
-        expect = ["novel_000", "tracker.parquet", "jaw_9", "never visible"]
-    else:
-        m = ws / "data/raw/manifest.yaml"
-        text = m.read_text()
-        head, tail = text.split("trajectory: novel_000", 1)
-        m.write_text(head + "trajectory: novel_000" + tail.replace("calibration: novel", "calibration: nosuch", 1))
-        expect = ["novel_000", "nosuch"]
-    r = run_dvrkds(ws, "run", "labels")
+# The four damaged recordings, each a copy of novel_000 with its own calibration set, beside the good
+# plain_000 in one workspace: one `dvrkds run labels` of them all, each failing alone with its own line.
+BAD_INPUTS = {  # what: (trajectory, calibration set, what its one line must name)
+    "missing_tracker": ("novel_000", "novel_missing_tracker", ["calib/novel_missing_tracker/tracker.yaml"]),
+    "malformed_registration": ("novel_001", "novel_malformed_registration", ["registration.yaml", "T_ecm_psm"]),
+    "renamed_tool": ("novel_002", "novel_renamed_tool", ["tracker.parquet", "jaw_9", "never visible"]),
+    "unknown_set": ("novel_003", "nosuch", ["nosuch"]),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_inputs_run(tmp_path_factory):
+    """engine_workspace's copy with BAD_INPUTS' recordings, run once: (workspace, run, `status labels` output)."""
+    ws = copy_workspace(engine_workspace(), tmp_path_factory.mktemp("bad_inputs") / "ws")
+    m = ws / "data/raw/manifest.yaml"
+    manifest = yaml.safe_load(m.read_text())
+    records = manifest["trajectories"]
+    novel = next(r for r in records if r["trajectory"] == "novel_000")
+    for what, (name, calib, _) in BAD_INPUTS.items():
+        if name == "novel_000":
+            rec = novel
+        else:  # the same recording under another name
+            shutil.copytree(ws / "data/raw/novel_000", ws / "data/raw" / name)
+            rec = yaml.safe_load(yaml.safe_dump(novel).replace("novel_000", name))
+            records.append(rec)
+        rec["calibration"] = calib
+        if what == "unknown_set":
+            continue  # no such set
+        shutil.copytree(ws / "calib/novel", ws / "calib" / calib)
+        if what == "missing_tracker":
+            (ws / "calib" / calib / "tracker.yaml").unlink()
+        elif what == "malformed_registration":
+            (ws / "calib" / calib / "registration.yaml").write_text(
+                "tool: LARGE_NEEDLE_DRIVER_400006\nT_ecm_psm: {rows: 4, cols: 4, data: [1, 2]}\n")
+        else:
+            p = ws / "calib" / calib / "tracker.yaml"
+            p.write_text(p.read_text().replace("jaw_2: jaw_2", "jaw_2: jaw_9"))
+    m.write_text(yaml.safe_dump(manifest, sort_keys=False))
+    r = run_dvrkds(ws, "run", "labels", "-j", "2")
+    return ws, r, run_dvrkds(ws, "status", "labels").stdout
+
+
+@pytest.mark.parametrize("what", list(BAD_INPUTS))
+def test_stage_bad_input_fails_that_trajectory_alone(bad_inputs_run, what):
+    ws, r, status = bad_inputs_run
+    name, _, expect = BAD_INPUTS[what]
     out = r.stdout + r.stderr
     assert r.returncode == 1, out
     assert "Traceback" not in out
     # one line names the trajectory, the file / field / tool and what is wrong
-    assert any("novel_000" in ln and all(e in ln for e in expect) for ln in out.splitlines()), out
-    # the other trajectory is done and its labels are in place
+    assert any(name in ln and all(e in ln for e in expect) for ln in out.splitlines()), out
+    # the good trajectory is done and its labels are in place
     assert (ws / "data/interim/labels/plain_000/labels.parquet").is_file()
-    assert "plain_000" not in run_dvrkds(ws, "status", "labels").stdout
+    assert "plain_000" not in status
 
 
 def test_calibration_errors_are_one_line(tmp_path):

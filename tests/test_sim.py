@@ -1,6 +1,7 @@
 """The SurRoL-like API: joint moves with limits, Cartesian moves by damped least squares, jaws,
 and a scene whose frames agree with the world poses of its arms."""
 
+import functools
 import math
 
 import numpy as np
@@ -44,11 +45,14 @@ def test_cartesian_move_converges_to_a_reachable_target():
     assert np.all(q >= psm.lower) and np.all(q <= psm.upper)
 
 
-def test_cartesian_move_to_an_unreachable_target_is_a_clear_error():
+def test_cartesian_move_to_an_unreachable_target_is_a_clear_error(monkeypatch):
     psm = Psm(q0=DEFAULT_PSM_Q)
     target = np.eye(4)
     target[:3, 3] = [0.0, 0.0, -0.5]  # beyond the insertion range
     before = psm.get_current_joint_position()
+    # the target is out of reach however long the search: a short iteration budget (every restart kept)
+    # instead of the default 200 iterations from each of the 9 starts, which only spends seconds
+    monkeypatch.setattr(psm, "inverse_kinematics", functools.partial(psm.inverse_kinematics, max_iterations=20))
     with pytest.raises(UnreachableError, match="out of reach"):
         psm.move(target)
     np.testing.assert_array_equal(psm.get_current_joint_position(), before)
