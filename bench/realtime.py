@@ -125,6 +125,7 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], c.registration)
             g_all = c.guides(theta_obs[0])
             guides = {s: g_all.get(s, (None, None)) for s in SIDES}
+            guides = {s: (m() if callable(m) else m, e) for s, (m, e) in guides.items()}  # both rendered here, in turn
             pr = time.perf_counter()
             masks = [c.segmenter.segment(im, s, 0, prior=guides[s][0]) for im, s in zip(rect, SIDES)]
             d = time.perf_counter()

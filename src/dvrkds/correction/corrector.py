@@ -12,6 +12,7 @@ that fed the same rectified images it gives the evaluate stage's prediction.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -34,7 +35,7 @@ from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
-from dvrkds.render.priors import SIDES, prior_shaft_edges, prior_silhouettes
+from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges, prior_silhouettes
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
@@ -229,18 +230,26 @@ class Corrector:
         at the model's size; guide: (prior mask or None, expected lines or None) of this side."""
         img = data if rectified else self._rectified(data, side)
         prior, expected = guide if guide is not None else (None, None)
+        prior = prior() if callable(prior) else prior
         return side_features(img, side, self.segmenter, self.hough, 0, self.size, prior, expected)
 
     def guides(self, theta_obs: np.ndarray) -> dict[str, tuple]:
-        """{side: (silhouette (H, W) uint8 or None, shaft edges (2, 2) or None)} of theta_obs (10,),
-        as the segment stage (segment_prior) and the features stage (lines_prior) compute them."""
+        """{side: (silhouette, shaft edges (2, 2) or None)} of theta_obs (10,), as the segment stage
+        (segment_prior) and the features stage (lines_prior) compute them. The silhouette is a
+        function that renders the (H, W) uint8 mask, so that each image's chain renders its own in its
+        thread (`features`), or None."""
         if not (self.segment_prior or self.lines_prior):
             return {}
-        masks = prior_silhouettes(theta_obs, self.tool, self.camera)[0] if self.segment_prior else (None, None)
-        lines = prior_shaft_edges(theta_obs, self.tool, self.camera)[0] if self.lines_prior else None
+        frames = prior_frames(theta_obs, self.tool)
+        lines = prior_shaft_edges(None, self.tool, self.camera, frames)[0] if self.lines_prior else None
         if lines is not None and not np.isfinite(lines).all():
             lines = None  # as the features stage: no expected edges for the pair
-        return {side: (masks[k], None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
+
+        def silhouette(side: str) -> np.ndarray:
+            return prior_silhouettes(None, self.tool, self.camera, (side,), frames)[0, 0]
+
+        return {side: (functools.partial(silhouette, side) if self.segment_prior else None,
+                       None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
 
     def features(self, left, right, rectified: bool = False, guides: dict[str, tuple] | None = None) -> PairFeatures:
         """Both images' chains (`_side`), the right one in the worker thread when `parallel`;
