@@ -56,6 +56,7 @@ features:
   min_likelihood: 0.6   # DeepLabCut keypoints below this likelihood get confidence 0
   prior: true           # true: the shaft of theta_obs (labels) guides the lines: its edges' convergence bounds theirs
   prior_offset_px: 100  # prior: candidate lines farther than this (px at 640 px width) from theta_obs's are not the shaft
+  max_width: 960        # wider masks are searched for lines at 1/k size (k as segment.max_width's; 0: full size): an HD mask made at half size holds no finer edges
 labels:
   max_dropout_s: 0.25        # a frame whose tracker gap (any marker) is longer than this gets gt_valid false
   process_noise_pos: 0.005   # white-acceleration density, m/s^2/sqrt(Hz) (constant-velocity Kalman + RTS)

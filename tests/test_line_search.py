@@ -89,3 +89,39 @@ def test_every_run_from_the_border_at_once_equals_one_line_at_a_time():
             found += 1
             assert runs[k] is not None and np.array_equal(runs[k], ref), k
     assert found >= 5
+
+
+def test_rescaled_lines_pass_through_the_resized_pixel_centres():
+    """x' + 0.5 = s (x + 0.5), as cv2.resize maps pixel centres: points of a line map onto the rescaled
+    line, anisotropic scales and near-vertical lines included, and back again."""
+    from dvrkds.vision.line_prior import rescale_lines
+
+    lines = np.array([[0.3, 200.0], [math.pi - 0.01, -150.0], [1.2, 40.0]])
+    for sx, sy in ((2.0, 2.0), (0.5, 0.5), (1.5, 2.25)):
+        out = rescale_lines(lines, sx, sy)
+        assert ((out[:, 0] >= 0) & (out[:, 0] < math.pi)).all()
+        for (t, r), (t2, r2) in zip(lines, out):
+            d = np.array([-math.sin(t), math.cos(t)])
+            for u in (-100.0, 0.0, 250.0):
+                p = r * np.array([math.cos(t), math.sin(t)]) + u * d
+                q = (p + 0.5) * (sx, sy) - 0.5
+                assert abs(q[0] * math.cos(t2) + q[1] * math.sin(t2) - r2) < 1e-9
+        back = rescale_lines(out, 1 / sx, 1 / sy)
+        assert np.allclose(back, lines)
+
+
+def test_an_hd_mask_made_at_half_size_gives_the_lines_of_that_size():
+    """segment.max_width makes an HD mask at half size and enlarges it; with features.max_width the
+    lines are searched on the mask reduced again, so an HD frame gets the lines of the SD search
+    (which the campaigns measure), in HD pixels."""
+    from dvrkds.vision.line_prior import rescale_lines
+    from dvrkds.vision.lines import shaft_lines
+
+    small = np.zeros((480, 640), np.uint8)
+    cv2.fillPoly(small, [np.array([[250, 479], [330, 479], [360, 250], [330, 220], [300, 230]])], 255)
+    big = cv2.compare(cv2.resize(small, (1280, 960), interpolation=cv2.INTER_LINEAR), 127, cv2.CMP_GT)
+    ref = shaft_lines(small)
+    got = shaft_lines(big, max_width=960)
+    assert ref.valid and got.valid
+    assert np.allclose(got.lines, rescale_lines(ref.lines, 2.0, 2.0), atol=1e-9)
+    assert not np.allclose(shaft_lines(big).lines, got.lines, atol=1e-3)  # the full-size search is another one

@@ -47,13 +47,15 @@ class Settings:
     min_likelihood: float
     prior: bool  # the lines of theta_obs's projected shaft guide the search (labels' theta_obs)
     prior_offset_px: float
+    max_width: int  # wider masks: lines searched at 1/k size (shaft_lines' max_width)
 
     @classmethod
     def from_params(cls, params: Section) -> "Settings":
         p = params.section("features")
         out = cls(canny_low=p.number("canny_low", minimum=0), canny_high=p.number("canny_high", minimum=0),
                   hough_threshold=p.integer("hough_threshold", minimum=1), min_likelihood=p.number("min_likelihood", minimum=0),
-                  prior=p.boolean("prior"), prior_offset_px=p.number("prior_offset_px", positive=True))
+                  prior=p.boolean("prior"), prior_offset_px=p.number("prior_offset_px", positive=True),
+                  max_width=p.integer("max_width", minimum=0))
         if out.canny_low > out.canny_high:
             raise InputError(f"params.yaml: features.canny_low ({out.canny_low:g}) is above features.canny_high ({out.canny_high:g})")
         if out.min_likelihood > 1:
@@ -63,7 +65,7 @@ class Settings:
     def hough(self) -> dict[str, Any]:
         """shaft_lines' keyword arguments."""
         return dict(canny_low=self.canny_low, canny_high=self.canny_high, hough_threshold=self.hough_threshold,
-                    prior_offset_px=self.prior_offset_px)
+                    prior_offset_px=self.prior_offset_px, max_width=self.max_width)
 
 
 def expected_lines(labels_dir: Path, camera) -> dict[int, np.ndarray]:

@@ -28,6 +28,27 @@ def project_point(p: np.ndarray, theta: float, rho: float) -> np.ndarray:
     return p - (p @ n - rho) * n
 
 
+def rescale_lines(lines: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """(L, 2) (theta, rho) in an image's pixels -> the same lines in the pixels of that image resized
+    by (sx, sy) (x' + 0.5 = sx (x + 0.5), as cv2.resize maps pixel centres); theta in [0, pi)."""
+    out = np.full((len(lines), 2), np.nan)
+    for i, (theta, rho) in enumerate(np.asarray(lines, np.float64)):
+        if not (np.isfinite(theta) and np.isfinite(rho)):
+            continue
+        c, s = math.cos(theta), math.sin(theta)
+        # x' cos/sx + y' sin/sy = rho + 0.5 (cos + sin) - 0.5 (cos/sx + sin/sy), normalised
+        a, b = c / sx, s / sy
+        r = rho + 0.5 * (c + s) - 0.5 * (a + b)
+        n = math.hypot(a, b)
+        t, r = math.atan2(b, a), r / n
+        if t < 0:
+            t, r = t + math.pi, -r
+        if t >= math.pi:
+            t, r = t - math.pi, -r
+        out[i] = t, r
+    return out
+
+
 #: with `expected`, a found edge may lie this many expected shaft widths from its expected one (at
 #: least prior_offset_px): the hand-eye error in pixels grows as the tool nears the camera, as the
 #: shaft's width does, and reaches about two widths (15 mm against an 8 mm shaft)

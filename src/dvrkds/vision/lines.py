@@ -43,7 +43,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dvrkds.vision.line_prior import PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, same_branch, separation
+from dvrkds.vision.line_prior import (PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, rescale_lines, same_branch,
+                                      separation)
 from dvrkds.vision.mask_edges import canny_box, canny_near_mask, hough_lines
 
 
@@ -393,7 +394,7 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
                 min_run_px: int = 20, max_angle_deg: float = 8.0, min_separation_px: float = 6.0,
                 candidates: int = 30, step_px: tuple[float, ...] = (1.5, 2.5), closeup_angle_deg: float = 16.0,
                 closeup_min_run_px: int = 100, expected: np.ndarray | None = None, prior_margin_deg: float = 4.0,
-                prior_angle_deg: float = 10.0, prior_offset_px: float = 100.0) -> ShaftLines:
+                prior_angle_deg: float = 10.0, prior_offset_px: float = 100.0, max_width: int = 0) -> ShaftLines:
     """The two shaft edge lines of one (H, W) uint8 0/255 mask (see the module docstring).
 
     Pixel figures are for a 640x480 image; they scale with the mask's diagonal.
@@ -418,12 +419,31 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
         prior_angle_deg, prior_offset_px: with `expected`, how far (angle; offset where the found
             edge has its pixels) each found edge may lie from its expected one: the reach of the
             hand-eye and joint errors (the offset at least PRIOR_OFFSET_WIDTHS expected shaft widths).
+        max_width: a mask wider (0: no limit) is searched at 1/k of its size (k the least integer with
+            W // k <= max_width; cv2.INTER_AREA, thresholded at half), the lines brought back to its
+            pixels: a mask segmented at that size and enlarged holds no finer edges.
 
     Returns:
         ShaftLines; `valid` is False (lines NaN) when two such edges are not found.
     """
     if mask.ndim != 2:
         raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    k = mask.shape[1] // (max_width + 1) + 1 if max_width > 0 else 1
+    if k > 1:
+        H, W = mask.shape
+        small = cv2.compare(cv2.resize(mask, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA), 127,
+                            cv2.CMP_GT)
+        sx, sy = small.shape[1] / W, small.shape[0] / H
+        e = None if expected is None else rescale_lines(np.asarray(expected, np.float64).reshape(-1, 2), sx, sy)
+        r = shaft_lines(small, canny_low, canny_high, hough_threshold, min_run_px, max_angle_deg, min_separation_px,
+                        candidates, step_px, closeup_angle_deg, closeup_min_run_px, e, prior_margin_deg, prior_angle_deg,
+                        prior_offset_px)
+        if not r.valid:
+            return INVALID
+        lines = rescale_lines(r.lines, 1.0 / sx, 1.0 / sy)
+        order = np.argsort(lines[:, 1])
+        runs = (int(round(r.run_px[0] / sx)), int(round(r.run_px[1] / sx)))
+        return ShaftLines(lines[order], True, (runs[order[0]], runs[order[1]]))
     px = _Px.of(mask.shape, min_run_px, min_separation_px)
     prior = None
     bounds = [(math.radians(max_angle_deg), 0), (math.radians(closeup_angle_deg), int(round(closeup_min_run_px * px.length)))]
