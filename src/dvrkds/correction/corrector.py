@@ -12,7 +12,6 @@ that fed the same rectified images it gives the evaluate stage's prediction.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -27,7 +26,7 @@ import torch
 from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
-from dvrkds.correction.frame import PairFeatures, SideFeatures, pair_batch, side_features
+from dvrkds.correction.frame import PairFeatures, pair_batch
 from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
@@ -35,7 +34,8 @@ from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
-from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges, prior_silhouettes
+from dvrkds.correction.side_chain import SideChain, Silhouette
+from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
@@ -88,9 +88,9 @@ class Corrector:
     arguments (default: params.yaml's hsv back-end); lag_ms: the joints are read at the image
     stamp minus this; max_gap_s: as sync.max_interpolation_gap_s; threads: torch's intra-op
     threads (None: left as they are); parallel: the right image's chain (decode, rectify, segment,
-    shaft lines) runs in a worker thread beside the left one's (not with the sam2 back-end, whose
-    predictor holds per-image state; rendering theta_obs in a third thread gained nothing: its small
-    torch calls hold the GIL). `close()` (or a `with` block) stops the worker.
+    shaft lines, its silhouette of theta_obs) runs in a worker thread beside the left one's (not with
+    the sam2 back-end, whose predictor holds per-image state; a worker process was slower: sending an
+    HD mask back cost more than the GIL). `close()` (or a `with` block) stops the worker.
     T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
     says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`).
     segment_prior, lines_prior: as params.yaml's segment.prior and features.prior, the silhouette
@@ -133,12 +133,14 @@ class Corrector:
         self.size = (self.cfg.image_width, self.cfg.image_height)
         if threads:
             torch.set_num_threads(threads)
-        parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
         self.segment_prior, self.lines_prior = bool(segment_prior), bool(lines_prior)
         if stored_jpeg_quality is not None and not 1 <= int(stored_jpeg_quality) <= 100:
             raise InputError(f"stored_jpeg_quality: {stored_jpeg_quality} is not a JPEG quality from 1 to 100")
         self.stored_jpeg_quality = None if stored_jpeg_quality is None else int(stored_jpeg_quality)
+        self.chains = {s: SideChain(s, self.calib.camera(s).width, self.calib.camera(s).height, self.maps[s], self.interp,
+                                    self.segmenter, self.hough, self.size, self.stored_jpeg_quality) for s in SIDES}
+        parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
 
     @classmethod
     def from_params(cls, model_dir: Path | str, calib_dir: Path | str, params_path: Path | str, trajectory: str = "",
@@ -204,34 +206,11 @@ class Corrector:
     # ---- frames ------------------------------------------------------------------------------
 
     def _image(self, data, side: str) -> np.ndarray:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if isinstance(data, (bytes, bytearray, memoryview)) else data
-        if img is None:
-            raise InputError(f"the {side} image cannot be decoded (not a JPEG/PNG payload)")
-        cam = self.calib.camera(side)
-        if img.shape[:2] != (cam.height, cam.width):
-            raise InputError(f"the {side} image is {img.shape[1]}x{img.shape[0]}, its calibration {side}.yaml says "
-                             f"{cam.width}x{cam.height}; use the calibration set of this camera")
-        return img
-
-    def _rectified(self, data, side: str) -> np.ndarray:
-        m1, m2 = self.maps[side]
-        rect = cv2.remap(self._image(data, side), m1, m2, self.interp, borderMode=cv2.BORDER_CONSTANT)
-        if self.stored_jpeg_quality is None:
-            return rect
-        stored = cv2.imencode(".jpg", rect, [cv2.IMWRITE_JPEG_QUALITY, self.stored_jpeg_quality])[1]
-        return cv2.imdecode(stored, cv2.IMREAD_COLOR)
+        return self.chains[side].image(data)
 
     def rectify(self, left, right) -> tuple[np.ndarray, np.ndarray]:
         """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps."""
-        return self._rectified(left, "left"), self._rectified(right, "right")
-
-    def _side(self, data, side: str, rectified: bool, guide: tuple | None = None) -> SideFeatures:
-        """One image's chain: (decode and rectify unless `rectified`,) segment, shaft lines, the mask
-        at the model's size; guide: (prior mask or None, expected lines or None) of this side."""
-        img = data if rectified else self._rectified(data, side)
-        prior, expected = guide if guide is not None else (None, None)
-        prior = prior() if callable(prior) else prior
-        return side_features(img, side, self.segmenter, self.hough, 0, self.size, prior, expected)
+        return self.chains["left"].rectified(left), self.chains["right"].rectified(right)
 
     def guides(self, theta_obs: np.ndarray) -> dict[str, tuple]:
         """{side: (silhouette, shaft edges (2, 2) or None)} of theta_obs (10,), as the segment stage
@@ -245,22 +224,20 @@ class Corrector:
         if lines is not None and not np.isfinite(lines).all():
             lines = None  # as the features stage: no expected edges for the pair
 
-        def silhouette(side: str) -> np.ndarray:
-            return prior_silhouettes(None, self.tool, self.camera, (side,), frames)[0, 0]
-
-        return {side: (functools.partial(silhouette, side) if self.segment_prior else None,
+        f = frames.numpy()
+        return {side: (Silhouette(f, self.tool, self.camera, side) if self.segment_prior else None,
                        None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
 
     def features(self, left, right, rectified: bool = False, guides: dict[str, tuple] | None = None) -> PairFeatures:
         """Both images' chains (`_side`), the right one in the worker thread when `parallel`;
         guides: `guides(theta_obs)`, or None without priors."""
         g = guides or {}
+        lc, rc = self.chains["left"], self.chains["right"]
         if self.pool is None:
-            return PairFeatures.of(self._side(left, "left", rectified, g.get("left")),
-                                   self._side(right, "right", rectified, g.get("right")))
-        right_f = self.pool.submit(self._side, right, "right", rectified, g.get("right"))
+            return PairFeatures.of(lc.features(left, rectified, g.get("left")), rc.features(right, rectified, g.get("right")))
+        right_f = self.pool.submit(rc.features, right, rectified, g.get("right"))
         try:
-            left_f = self._side(left, "left", rectified, g.get("left"))
+            left_f = lc.features(left, rectified, g.get("left"))
         except BaseException:
             wait([right_f])  # the worker is free again for the next frame; the left image's error first
             raise
