@@ -41,8 +41,6 @@ from dvrkds.tool import KEYPOINT_NAMES
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
 
 #: params.yaml's defaults of segment (hsv) and features (Hough), for a Corrector used without a workspace
-HSV_DEFAULTS: dict[str, Any] = dict(sat_min=40, sat_max=120, open_px=5, close_px=5, min_area_px=300, edge_chroma=0.55, edge_px=5)
-HOUGH_DEFAULTS: dict[str, Any] = dict(canny_low=50.0, canny_high=150.0, hough_threshold=20)
 
 
 @dataclass
@@ -85,7 +83,8 @@ def _rigid(T) -> np.ndarray:
 
 class Corrector:
     """See the module docstring. segment / hough: make_segmenter's and shaft_lines' keyword
-    arguments (default: params.yaml's hsv back-end); lag_ms: the joints are read at the image
+    arguments (None: the hsv back-end's and shaft_lines' own defaults, the colour model's later
+    tests off; `from_params` takes a workspace's params.yaml); lag_ms: the joints are read at the image
     stamp minus this; max_gap_s: as sync.max_interpolation_gap_s; threads: torch's intra-op
     threads (None: left as they are); parallel: the right image's chain (decode, rectify, segment,
     shaft lines, its silhouette of theta_obs) runs in a worker thread beside the left one's (not with
@@ -121,8 +120,8 @@ class Corrector:
                              "use a model trained on this camera")
         self.registration = _registration(calib_dir / "registration.yaml", T_ecm_psm)
         self.tool = TOOLS[self.registration.tool]
-        self.segmenter = make_segmenter("hsv", **HSV_DEFAULTS) if segment is None else make_segmenter(**segment)
-        self.hough = dict(HOUGH_DEFAULTS if hough is None else hough)
+        self.segmenter = make_segmenter("hsv") if segment is None else make_segmenter(**segment)
+        self.hough = dict(hough or {})
         self.lag_ns = int(round(lag_ms * 1e6))
         self.max_gap_ns = int(round(max_gap_s * 1e9))
         self.buffer_ns = int(round(buffer_s * 1e9))
