@@ -45,7 +45,7 @@ import numpy as np
 
 from dvrkds.vision.line_prior import (PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, rescale_lines, same_branch,
                                       separation)
-from dvrkds.vision.mask_edges import canny_box, canny_near_mask, hough_lines
+from dvrkds.vision.mask_edges import border_pixels, canny_box, canny_near_mask, hough_lines, meets_exits
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
                 border_px: float, exit_band: int, cells: np.ndarray | None = None):
     """Edge pixels, Hough lines and, per distinct border-crossing line, its run from the border;
     border_px: how near the frame a run's end counts as on it; exit_band: how near the frame the mask
-    must reach (`_border_pixels`); cells: the Hough angle cells to vote in (`hough_lines`)."""
+    must reach (`border_pixels`); cells: the Hough angle cells to vote in (`hough_lines`)."""
     box = canny_box(mask)
     if box is None:
         return None
@@ -168,7 +168,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
     if found is None:
         return None
     H, W = mask.shape
-    exits = _border_pixels(mask, exit_band)
+    exits = border_pixels(mask, exit_band)
     if len(exits) == 0:
         return None  # the shaft always leaves the image; nothing does here
     x0, y0, x1, y1 = box
@@ -184,7 +184,7 @@ def _candidates(mask: np.ndarray, canny_low: float, canny_high: float, hough_thr
         if not near[i, keep].any():
             keep.append(i)
     cand = found[keep]
-    cand = cand[_meets_exits_all(cand[:, 1], cand[:, 0], W, H, exits, max(12.0 * px.length, float(exit_band)))]
+    cand = cand[meets_exits(cand[:, 1], cand[:, 0], W, H, exits, max(12.0 * px.length, float(exit_band)))]
     return pts, found, _BorderRuns(pts, cand, (W, H), px, border_px)
 
 
@@ -350,39 +350,6 @@ def _distinct_near_parallel(found: np.ndarray, t1: float, max_angle: float, rho_
         if not near[i, keep].any():
             keep.append(i)
     return [(float(rho[idx[i]]), float(theta[idx[i]]), float(tb[i]), float(rb[i])) for i in keep]
-
-
-def _border_pixels(mask: np.ndarray, band: int = 1) -> np.ndarray:
-    """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image): the
-    top row, the bottom row, the left column, the right column, each in increasing coordinate; with
-    band > 1, the places on the frame that the mask reaches within `band` px of it (a vignette may
-    leave the shaft's last px before the frame unsegmented)."""
-    H, W = mask.shape
-    b = max(1, min(int(band), H // 2, W // 2))
-    out = []
-    for edge, fixed, horizontal in ((mask[:b].any(axis=0), 0, True), (mask[H - b:].any(axis=0), H - 1, True),
-                                    (mask[:, :b].any(axis=1), 0, False), (mask[:, W - b:].any(axis=1), W - 1, False)):
-        at = np.flatnonzero(edge)
-        other = np.full(len(at), fixed)
-        out.append(np.stack((at, other) if horizontal else (other, at), axis=1))
-    return np.concatenate(out).astype(np.float64)
-
-
-def _meets_exits_all(theta: np.ndarray, rho: np.ndarray, W: int, H: int, exits: np.ndarray, tol: float) -> np.ndarray:
-    """(L,) whether each line crosses the image frame within tol px of a mask pixel on the frame."""
-    c, s = np.cos(theta), np.sin(theta)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xs = [(rho - y * s) / c for y in (0.0, H - 1.0)]
-        ys = [(rho - x * c) / s for x in (0.0, W - 1.0)]
-    hits = [(xs[0], np.zeros_like(rho)), (xs[1], np.full_like(rho, H - 1.0)),
-            (np.zeros_like(rho), ys[0]), (np.full_like(rho, W - 1.0), ys[1])]
-    ok = np.zeros(len(rho), bool)
-    for hx, hy in hits:
-        inside = np.isfinite(hx) & np.isfinite(hy) & (hx >= -tol) & (hx <= W - 1 + tol) & (hy >= -tol) & (hy <= H - 1 + tol)
-        if inside.any():
-            d = np.abs(exits[None, :, 0] - hx[inside, None]) + np.abs(exits[None, :, 1] - hy[inside, None])
-            ok[np.flatnonzero(inside)[d.min(axis=1) <= tol]] = True
-    return ok
 
 
 def _inside(mask: np.ndarray, p: np.ndarray) -> bool:

@@ -1,5 +1,6 @@
 """Edges and straight lines of a binary mask: cv2.Canny on the mask's box only, cv2.HoughLines in
-chosen angle cells only (`dvrkds.vision.lines` finds the shaft edges with them)."""
+chosen angle cells only, where the mask meets the image frame and which lines cross the frame there
+(`dvrkds.vision.lines` finds the shaft edges with them)."""
 
 from __future__ import annotations
 
@@ -60,3 +61,36 @@ def hough_lines(edges: np.ndarray, threshold: int, cells: np.ndarray | None) -> 
     lines = np.concatenate(parts)
     # HoughLines' order: votes, then the lower angle cell, then the lower rho
     return lines[np.lexsort((lines[:, 0], lines[:, 1], -lines[:, 2])), :2]
+
+
+def border_pixels(mask: np.ndarray, band: int = 1) -> np.ndarray:
+    """(N, 2) x, y of the mask's pixels on the image frame (where the shaft leaves the image): the
+    top row, the bottom row, the left column, the right column, each in increasing coordinate; with
+    band > 1, the places on the frame that the mask reaches within `band` px of it (a vignette may
+    leave the shaft's last px before the frame unsegmented)."""
+    H, W = mask.shape
+    b = max(1, min(int(band), H // 2, W // 2))
+    out = []
+    for edge, fixed, horizontal in ((mask[:b].any(axis=0), 0, True), (mask[H - b:].any(axis=0), H - 1, True),
+                                    (mask[:, :b].any(axis=1), 0, False), (mask[:, W - b:].any(axis=1), W - 1, False)):
+        at = np.flatnonzero(edge)
+        other = np.full(len(at), fixed)
+        out.append(np.stack((at, other) if horizontal else (other, at), axis=1))
+    return np.concatenate(out).astype(np.float64)
+
+
+def meets_exits(theta: np.ndarray, rho: np.ndarray, W: int, H: int, exits: np.ndarray, tol: float) -> np.ndarray:
+    """(L,) whether each line crosses the image frame within tol px of a mask pixel on the frame."""
+    c, s = np.cos(theta), np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = [(rho - y * s) / c for y in (0.0, H - 1.0)]
+        ys = [(rho - x * c) / s for x in (0.0, W - 1.0)]
+    hits = [(xs[0], np.zeros_like(rho)), (xs[1], np.full_like(rho, H - 1.0)),
+            (np.zeros_like(rho), ys[0]), (np.full_like(rho, W - 1.0), ys[1])]
+    ok = np.zeros(len(rho), bool)
+    for hx, hy in hits:
+        inside = np.isfinite(hx) & np.isfinite(hy) & (hx >= -tol) & (hx <= W - 1 + tol) & (hy >= -tol) & (hy <= H - 1 + tol)
+        if inside.any():
+            d = np.abs(exits[None, :, 0] - hx[inside, None]) + np.abs(exits[None, :, 1] - hy[inside, None])
+            ok[np.flatnonzero(inside)[d.min(axis=1) <= tol]] = True
+    return ok
