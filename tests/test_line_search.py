@@ -23,11 +23,23 @@ def _edges() -> np.ndarray:
     return cv2.Canny(m, 50, 150)
 
 
-@pytest.mark.parametrize("cells", [list(range(50, 71)), [0, 1, 2, 3, 176, 177, 178, 179], list(range(100, 121)) + list(range(55, 66))])
+def _run_ends(chosen: np.ndarray) -> np.ndarray:
+    """(180,) bool: the first and last cell of each run of chosen cells, but cells 0 and 179."""
+    k = np.flatnonzero(np.diff(np.concatenate(([0], chosen.astype(np.int8), [0]))))
+    ends = np.zeros(180, bool)
+    ends[k[::2]] = ends[k[1::2] - 1] = True
+    ends[[0, 179]] = False
+    return ends
+
+
+@pytest.mark.parametrize("cells", [list(range(50, 71)), [0, 1, 2, 3, 176, 177, 178, 179], list(range(100, 121)) + list(range(55, 66)),
+                                   list(range(2, 12))])
 def test_hough_in_chosen_cells_finds_the_full_transforms_lines_there(cells):
-    """Each strong line of the full transform whose angle cell is chosen is found, at the same
+    """Each strong line of the full transform in a chosen cell (not a run's end) is found, at the same
     (rho, theta); nothing outside the chosen cells is; the order is by votes (near 0 and pi the
-    chosen cells form two runs, one call each)."""
+    chosen cells form two runs, one call each). Every line found is one of the full transform's: a
+    run's end cell, whose neighbour outside the run has no votes, passes any cell as a local maximum
+    (cells 2-11: a near-vertical edge's side-lobes at cell 2 hid its line at cell 3)."""
     edges = _edges()
     chosen = np.zeros(180, bool)
     chosen[cells] = True
@@ -36,7 +48,11 @@ def test_hough_in_chosen_cells_finds_the_full_transforms_lines_there(cells):
     assert got is not None
     got_cells = np.round(got[:, 1] / STEP).astype(int) % 180
     assert chosen[got_cells].all()
-    strong = full[chosen[np.round(full[:, 1] / STEP).astype(int) % 180] & (full[:, 2] >= 40)]
+    low = cv2.HoughLines(edges, 1, STEP, 18)[:, 0, :]  # the windowed votes may differ by 1
+    for rho, theta in got:
+        assert np.any((np.abs(low[:, 0] - rho) < 1e-4) & (np.abs(low[:, 1] - theta) < 1e-5)), (rho, theta)
+    full_cells = np.round(full[:, 1] / STEP).astype(int) % 180
+    strong = full[chosen[full_cells] & ~_run_ends(chosen)[full_cells] & (full[:, 2] >= 24)]
     assert len(strong) > 0
     for rho, theta, _ in strong:
         assert np.any((np.abs(got[:, 0] - rho) < 1e-6) & (np.abs(got[:, 1] - theta) < 1e-6)), (rho, theta)

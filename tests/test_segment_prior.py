@@ -247,3 +247,28 @@ def test_a_wide_image_is_segmented_at_the_least_reduction_within_max_width(width
         m = hd.segment(big, prior=p)
         assert m.shape == big.shape[:2] and iou(m, big_truth) > 0.9
     assert widths == [width // k] * 2
+
+
+def test_the_colour_veto_samples_the_background_beyond_the_region():
+    """prior_bg_ratio: a drape-coloured patch inside the prior's region goes when that colour is the
+    background's out to the crossing reach (a drape 45-80 px from the tool); sampled only in the thin
+    ring of the region's own distance box (3 px), the background did not hold it and the patch stayed."""
+    from dvrkds.vision.colour import disk
+    from dvrkds.vision.prior import apply_prior
+
+    s, v = np.full((H, W), 150, np.uint8), np.full((H, W), 150, np.uint8)  # saturated tissue
+    prior = np.zeros((H, W), np.uint8)
+    cv2.line(prior, (0, 240), (400, 240), 255, 40)
+    s[prior > 0], v[prior > 0] = 20, 50  # the tool
+    far = np.zeros((H, W), np.uint8)
+    cv2.line(far, (0, 150), (400, 150), 255, 30)
+    s[far > 0], v[far > 0] = 10, 230  # the drape, beyond the region
+    patch = np.zeros((H, W), np.uint8)
+    cv2.rectangle(patch, (100, 255), (300, 280), 255, -1)
+    beside = (patch > 0) & (prior == 0)
+    s[beside], v[beside] = 10, 230  # the same drape colour next to the tool, inside the region
+    mask = np.where((s < 40) & (far == 0), 255, 0).astype(np.uint8)
+    out = apply_prior(s, v, mask, prior > 0, 25, 0.0, 0.2, 4.0, 300, disk(5), disk(5))
+    kept = cv2.countNonZero(cv2.bitwise_and(out, np.where(beside, 255, 0).astype(np.uint8)))
+    assert kept < 0.3 * int(beside.sum())
+    assert cv2.countNonZero(cv2.bitwise_and(out, prior)) > 0.95 * cv2.countNonZero(prior)

@@ -45,7 +45,9 @@ def canny_near_mask(mask: np.ndarray, low: float, high: float,
 def hough_lines(edges: np.ndarray, threshold: int, cells: np.ndarray | None) -> np.ndarray | None:
     """cv2.HoughLines (1 px, 1 degree cells) as (L, 2) (rho, theta), most votes first; with `cells`
     ((180,) bool, `ExpectedEdges.hough_cells`) voting in those angle cells only (one call per run of
-    them), which costs in proportion to their number. None when no line has `threshold` votes."""
+    them), which costs in proportion to their number. A run's end cells are left out (but cells 0
+    and 179, the transform's own ends): their neighbour outside the run has no votes, so any cell
+    there would pass as a local maximum. None when no line has `threshold` votes."""
     step = math.pi / 180
     if cells is None or cells.all():
         found = cv2.HoughLines(edges, 1, step, threshold)
@@ -54,11 +56,14 @@ def hough_lines(edges: np.ndarray, threshold: int, cells: np.ndarray | None) -> 
     parts = []
     for k0, k1 in zip(k[::2], k[1::2] - 1):  # each run of cells k0..k1
         got = cv2.HoughLinesWithAccumulator(edges, 1, step, threshold, min_theta=k0 * step, max_theta=k1 * step)
-        if got is not None:
-            parts.append(got.reshape(-1, 3).astype(np.float64))
-    if not parts:
+        if got is None:
+            continue
+        got = got.reshape(-1, 3).astype(np.float64)
+        cell = np.round(got[:, 1] / step).astype(int)
+        parts.append(got[((cell != k0) | (k0 == 0)) & ((cell != k1) | (k1 == 179))])
+    lines = np.concatenate(parts) if parts else np.zeros((0, 3))
+    if len(lines) == 0:
         return None
-    lines = np.concatenate(parts)
     # HoughLines' order: votes, then the lower angle cell, then the lower rho
     return lines[np.lexsort((lines[:, 0], lines[:, 1], -lines[:, 2])), :2]
 

@@ -137,13 +137,13 @@ def apply_prior(sat: np.ndarray, val: np.ndarray, mask: np.ndarray, prior: np.nd
     region[roi] = cv2.compare(cv2.distanceTransform(cv2.bitwise_not(p8[roi]), cv2.DIST_L2, 3), float(dilate_px), cv2.CMP_LE)
     near = None  # the distance to the moved prior up to the crossing reach: for the merged blobs only
     cand = mask
-    if bg_ratio > 0:
-        cand = mask.copy()
-        m = cv2.bitwise_and(mask[roi], region[roi])
-        kept = colour_veto(sat[roi], val[roi], m, p8[roi], cv2.bitwise_not(region[roi]), bg_ratio, k_open)
+    if bg_ratio > 0:  # the background's colours are sampled out to the crossing reach
+        cand, wide = mask.copy(), prior_roi(p8, int(dilate_px + reach) + 16)
+        m = cv2.bitwise_and(mask[wide], region[wide])
+        kept = colour_veto(sat[wide], val[wide], m, p8[wide], cv2.bitwise_not(region[wide]), bg_ratio, k_open)
         if kept is not m and k_close is not None:
             kept = cv2.bitwise_and(cv2.morphologyEx(kept, cv2.MORPH_CLOSE, k_close), m)
-        cand[roi] = cv2.bitwise_or(cv2.bitwise_and(mask[roi], cv2.bitwise_not(region[roi])), kept)
+        cand[wide] = cv2.bitwise_or(cv2.bitwise_and(mask[wide], cv2.bitwise_not(region[wide])), kept)
     contours, _ = cv2.findContours(cand, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     axis = None  # the prior's direction, for the merged blobs only
     for c in contours:
