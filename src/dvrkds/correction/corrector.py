@@ -27,6 +27,7 @@ from dvrkds.camera import read_ros_stereo
 from dvrkds.camera.rectify_maps import INTERPOLATION
 from dvrkds.correction.checkpoint import load_model
 from dvrkds.correction.frame import PairFeatures, pair_batch
+from dvrkds.correction.side_chain import SideChain, Silhouette
 from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
@@ -34,13 +35,10 @@ from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
-from dvrkds.correction.side_chain import SideChain, Silhouette
 from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
 from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
-
-#: params.yaml's defaults of segment (hsv) and features (Hough), for a Corrector used without a workspace
 
 
 @dataclass
@@ -222,13 +220,11 @@ class Corrector:
         lines = prior_shaft_edges(None, self.tool, self.camera, frames)[0] if self.lines_prior else None
         if lines is not None and not np.isfinite(lines).all():
             lines = None  # as the features stage: no expected edges for the pair
-
-        f = frames.numpy()
-        return {side: (Silhouette(f, self.tool, self.camera, side) if self.segment_prior else None,
+        return {side: (Silhouette(frames, self.tool, self.camera, side) if self.segment_prior else None,
                        None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
 
     def features(self, left, right, rectified: bool = False, guides: dict[str, tuple] | None = None) -> PairFeatures:
-        """Both images' chains (`_side`), the right one in the worker thread when `parallel`;
+        """Both images' chains (`SideChain.features`), the right one in the worker thread when `parallel`;
         guides: `guides(theta_obs)`, or None without priors."""
         g = guides or {}
         lc, rc = self.chains["left"], self.chains["right"]

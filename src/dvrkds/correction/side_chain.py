@@ -21,14 +21,14 @@ class Silhouette:
     """theta_obs's silhouette in one image, rendered when called (in the chain that uses it):
     frames (1, 6, 4, 4) float64 (`dvrkds.render.priors.prior_frames`)."""
 
-    frames: np.ndarray
+    frames: torch.Tensor
     tool: Any
     camera: StereoCamera
     side: str
 
     def __call__(self) -> np.ndarray:
         """(H, W) uint8 0/255."""
-        return prior_silhouettes(None, self.tool, self.camera, (self.side,), torch.as_tensor(self.frames))[0, 0]
+        return prior_silhouettes(None, self.tool, self.camera, (self.side,), self.frames)[0, 0]
 
 
 @dataclass

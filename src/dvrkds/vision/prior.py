@@ -130,6 +130,7 @@ def apply_prior(sat: np.ndarray, val: np.ndarray, mask: np.ndarray, prior: np.nd
     dx, dy = align_prior(mask, p8, shift, (0.5 * dilate_px, 2.0 * dilate_px))
     p8 = shift_prior(p8, dx, dy)
     reach = CROSSING_REACH * dilate_px
+    wide_pad = int(dilate_px + reach) + 16  # the crossing reach, plus a margin
     roi = prior_roi(p8, int(dilate_px / 0.95) + 2)  # cv2's 3x3 distance is up to 5 % short of the Euclidean
     if roi is None:
         return out
@@ -138,7 +139,7 @@ def apply_prior(sat: np.ndarray, val: np.ndarray, mask: np.ndarray, prior: np.nd
     near = None  # the distance to the moved prior up to the crossing reach: for the merged blobs only
     cand = mask
     if bg_ratio > 0:  # the background's colours are sampled out to the crossing reach
-        cand, wide = mask.copy(), prior_roi(p8, int(dilate_px + reach) + 16)
+        cand, wide = mask.copy(), prior_roi(p8, wide_pad)
         m = cv2.bitwise_and(mask[wide], region[wide])
         kept = colour_veto(sat[wide], val[wide], m, p8[wide], cv2.bitwise_not(region[wide]), bg_ratio, k_open)
         if kept is not m and k_close is not None:
@@ -160,7 +161,7 @@ def apply_prior(sat: np.ndarray, val: np.ndarray, mask: np.ndarray, prior: np.nd
         outside = cv2.bitwise_and(blob, cv2.bitwise_not(region[box]))
         if cv2.countNonZero(outside) > MERGED_SHARE * cv2.countNonZero(blob):
             axis = _principal_axis(cv2.moments(p8, binaryImage=True))[0] if axis is None else axis
-            near = _distance_within(p8, int(dilate_px + reach) + 16) if near is None else near
+            near = _distance_within(p8, wide_pad) if near is None else near
             blob = cv2.bitwise_and(blob, region[box])
             blob = cv2.bitwise_and(blob, cv2.bitwise_not(crossing_bands(outside, near[box], reach, axis, min_area)))
             blob = _pieces_on(blob, p8[box], max(1, min_area // 4))
