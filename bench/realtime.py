@@ -20,6 +20,7 @@ The load average is printed before and after.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -37,7 +38,7 @@ from dvrkds.camera.presets import stereo_calibration_from_physical
 from dvrkds.camera.ros_yaml import write_ros_stereo
 from dvrkds.correction.checkpoint import save_model
 from dvrkds.correction.corrector import Corrector
-from dvrkds.correction.frame import PairFeatures, pair_batch, side_features
+from dvrkds.correction.frame import PairFeatures, pair_batch
 from dvrkds.correction.model import CorrectionNet, ModelConfig
 from dvrkds.correction.training import network_references, observed_render, sides_of
 from dvrkds.files import load_yaml
@@ -115,22 +116,23 @@ def measure(corrector: Corrector, serial: Corrector, frames: list, joints: dict,
             t1, cpu1 = time.perf_counter(), time.process_time()
             serial.step(lj, rj, stamp)
             t2, cpu2 = time.perf_counter(), time.process_time()
-            # the same frame again, step by step
+            # the same frame again, step by step, with the functions the serial Corrector's chains call
+            chains = [c.chains[s] for s in SIDES]
             a = time.perf_counter()
-            imgs = [c._image(x, s) for x, s in zip((lj, rj), SIDES)]
+            imgs = [ch.decode(x) for ch, x in zip(chains, (lj, rj))]
             b = time.perf_counter()
-            rect = [cv2.remap(im, *c.maps[s], c.interp, borderMode=cv2.BORDER_CONSTANT) for im, s in zip(imgs, SIDES)]
+            rect = [ch.remap(im) for ch, im in zip(chains, imgs)]
             cc = time.perf_counter()
             q = c.joints_at(stamp)
             _, theta_obs = observed_pose(q[0][None], [q[1]], q[2][None], c.registration)
             g_all = c.guides(theta_obs[0])
-            guides = {s: g_all.get(s, (None, None)) for s in SIDES}
-            guides = {s: (m() if callable(m) else m, e) for s, (m, e) in guides.items()}  # both rendered here, in turn
+            guides = [ch.guide(g_all.get(ch.side), ch.reduce) for ch in chains]  # both silhouettes rendered here, in turn
             pr = time.perf_counter()
-            masks = [c.segmenter.segment(im, s, 0, prior=guides[s][0]) for im, s in zip(rect, SIDES)]
+            masks = [c.segmenter.segment(im, s, 0, prior=g[0]) for im, s, g in zip(rect, SIDES, guides)]
             d = time.perf_counter()
-            feats = PairFeatures.of(*(side_features(im, s, _Fixed(masks), c.hough, 0, size, None, guides[s][1])
-                                      for im, s in zip(rect, SIDES)))
+            fixed = _Fixed(masks)
+            feats = PairFeatures.of(*(dataclasses.replace(ch, segmenter=fixed).features_of(im, ch.reduce, *g)
+                                      for ch, im, g in zip(chains, rect, guides)))
             e = time.perf_counter()
             batch = pair_batch(feats, np.full((2, 6, 2), np.nan), np.zeros((2, 6)), theta_obs[0], c.camera, *size)
             obs = observed_render(batch, sides, 1.0)

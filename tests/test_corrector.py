@@ -147,6 +147,61 @@ def test_bad_inputs_are_one_line_each(workspace, tmp_path):
     assert "\n" not in str(e.value)
 
 
+def _hd_calibration(ws: Path, folder: Path) -> Path:
+    """The workspace's calibration set at twice its pixels (1280x960: the tiny models' 4:3)."""
+    from dvrkds.camera import read_ros_stereo
+    from dvrkds.camera.ros_yaml import write_ros_stereo
+
+    calib = read_ros_stereo(ws / "calib/seen")
+    folder.mkdir(parents=True)
+    scaled = dataclasses.replace(calib, left=_doubled(calib.left), right=_doubled(calib.right))
+    write_ros_stereo(folder, scaled)
+    shutil.copy(ws / "calib/seen/registration.yaml", folder / "registration.yaml")
+    return folder
+
+
+def _doubled(cam):
+    to_double = np.array([[2.0, 0, 0.5], [0, 2.0, 0.5], [0, 0, 1]])  # x' + 0.5 = 2 (x + 0.5)
+    return dataclasses.replace(cam, width=2 * cam.width, height=2 * cam.height, K=to_double @ cam.K, P=to_double @ cam.P)
+
+
+def test_live_hd_runs_the_reduced_chain_and_gives_the_full_chains_poses(workspace, tmp_path):
+    """At 1280x960 with the segmentation at 1/2 (segment.max_width 960), a live Corrector decodes and
+    rectifies at 1/2; its poses are the full-size chain's (the offline path's) up to a resampling.
+    Not when the images go through the stored JPEG (`dvrkds correct`), nor without a reduced
+    segmentation, nor when asked not to."""
+    ws = workspace
+    hd = _hd_calibration(ws, tmp_path / "calib/hd")
+    model = ws / "data/models/tiny_no_kp"
+    kw = dict(segment=dict(backend="hsv", max_width=960), hough=dict(max_width=960), parallel=False)
+    live, full = Corrector(model, hd, **kw), Corrector(model, hd, reduced=False, **kw)
+    assert [c.reduce for c in live.chains.values()] == [2, 2]
+    assert [c.reduce for c in full.chains.values()] == [1, 1]
+    assert Corrector(model, hd, stored_jpeg_quality=90, **kw).chains["left"].reduce == 1
+    assert Corrector(model, hd, parallel=False).chains["left"].reduce == 1  # max_width 0: segmented at full size
+    joints = pq.read_table(ws / "data/interim/ingest" / TRAJ / "joints.parquet").to_pandas()
+    by_role = {r: joints[joints.role == r] for r in ("psm", "jaw", "ecm")}
+    for c in (live, full):
+        for i in range(len(by_role["psm"])):
+            c.push_joints(int(by_role["psm"].stamp_ns.iloc[i]), by_role["psm"].position.iloc[i],
+                          by_role["jaw"].position.iloc[i][0], by_role["ecm"].position.iloc[i])
+    sync = pq.read_table(ws / "data/interim/sync" / TRAJ / "frames.parquet").to_pandas()
+    images = pq.read_table(ws / "data/interim/rectify" / TRAJ / "images.parquet").slice(5, 4)
+    compared = 0
+    for p, a, b in zip(images["pair_index"].to_pylist(), images["image_left"].to_pylist(), images["image_right"].to_pylist()):
+        stamp = int(sync.stamp_ns[sync.pair_index == p].iloc[0])
+        hd_jpegs = [cv2.imencode(".jpg", cv2.resize(cv2.imdecode(np.frombuffer(x, np.uint8), cv2.IMREAD_COLOR), None, fx=2, fy=2,
+                                                    interpolation=cv2.INTER_LINEAR))[1].tobytes() for x in (a, b)]
+        got, ref = live.step(*hd_jpegs, stamp), full.step(*hd_jpegs, stamp)
+        if ref is None:
+            continue
+        assert np.abs(got.T_cam_eef[:3, 3] - ref.T_cam_eef[:3, 3]).max() < 2e-4
+        assert np.abs(got.theta - ref.theta).max() < 5e-3
+        assert not np.allclose(got.theta, got.theta_obs)
+        compared += 1
+    assert compared >= 3
+
+
 # ---- dvrkds correct ----------------------------------------------------------------------------
 
 def _correct(ws: Path, *args: str):

@@ -196,6 +196,35 @@ def decode_image(record: Union[ImageRecord, CompressedImageRecord]) -> np.ndarra
     return image
 
 
+#: JPEG start-of-frame markers (baseline, progressive, lossless...; not DHT C4, JPG C8, DAC CC)
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def encoded_image_size(data: bytes) -> Optional[tuple[int, int]]:
+    """(width, height) of a JPEG or PNG payload read from its header (without decoding it);
+    None when the payload is neither or its header is cut short."""
+    b = bytes(data[:8])
+    if b == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if b[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _SOF_MARKERS:
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker == 0x01 or 0xD0 <= marker <= 0xD9:  # markers without a length
+            i += 2
+            continue
+        i += 2 + int.from_bytes(data[i + 2:i + 4], "big")
+    return None
+
+
 # ---------------------------------------------------------------------------- camera info
 @dataclass(frozen=True)
 class CameraInfoRecord:

@@ -63,6 +63,20 @@ def rectification_maps(cam: CameraCalibration, map_type: int = cv2.CV_32FC1) -> 
     return cv2.initUndistortRectifyMap(cam.K, cam.D, cam.R, cam.P[:, :3], cam.size, map_type)
 
 
+def reduced_rectification_maps(cam: CameraCalibration, k: int, map_type: int = cv2.CV_32FC1) -> tuple[np.ndarray, np.ndarray]:
+    """`rectification_maps` between the raw and the rectified image both at 1/k of their size
+    (W // k x H // k; W and H multiples of k): for a raw image decoded at 1/k (libjpeg's DCT scaling,
+    ``cv2.IMREAD_REDUCED_COLOR_k``) or area-resized, straight to the rectified image at 1/k, as if
+    the camera had k times larger pixels (x' + 0.5 = (x + 0.5) / k, as cv2.resize maps pixel centres)."""
+    if k < 1 or cam.width % k or cam.height % k:
+        raise ValueError(f"k must be a whole divisor of the image size {cam.width}x{cam.height}, got {k}")
+    if map_type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
+        raise ValueError("map_type must be cv2.CV_32FC1, cv2.CV_32FC2 or cv2.CV_16SC2")
+    to_reduced = np.array([[1 / k, 0, 0.5 / k - 0.5], [0, 1 / k, 0.5 / k - 0.5], [0, 0, 1]])
+    K, P = to_reduced @ cam.K, to_reduced @ cam.P[:, :3]
+    return cv2.initUndistortRectifyMap(K, cam.D, cam.R, P, (cam.width // k, cam.height // k), map_type)
+
+
 def distortion_maps(cam: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
     """Maps from the raw image to the rectified one, for rendering raw (distorted) images.
 

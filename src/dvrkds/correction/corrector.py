@@ -24,10 +24,10 @@ import numpy as np
 import torch
 
 from dvrkds.camera import read_ros_stereo
-from dvrkds.camera.rectify_maps import INTERPOLATION
+from dvrkds.camera.rectify_maps import INTERPOLATION, reduced_rectification_maps
 from dvrkds.correction.checkpoint import load_model
 from dvrkds.correction.frame import PairFeatures, pair_batch
-from dvrkds.correction.side_chain import SideChain, Silhouette
+from dvrkds.correction.side_chain import REDUCED_DECODE, SideChain, Silhouette
 from dvrkds.correction.training import predict
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
@@ -38,7 +38,8 @@ from dvrkds.registration import Registration, read_registration_source
 from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges
 from dvrkds.timeseries import resample
 from dvrkds.tool import KEYPOINT_NAMES
-from dvrkds.vision.segmentation import Sam2Segmenter, make_segmenter
+from dvrkds.vision.scale import reduction
+from dvrkds.vision.segmentation import HsvSegmenter, Sam2Segmenter, make_segmenter
 
 
 @dataclass
@@ -94,13 +95,17 @@ class Corrector:
     of theta_obs guides the segmentation and its projected shaft the lines. stored_jpeg_quality:
     each rectified image is encoded as JPEG at this quality and decoded again, as the rectify stage
     stores it for the offline path (`dvrkds correct` then gives the evaluate stage's poses; about
-    1 ms per image at 640x480); None: not (live use)."""
+    1 ms per image at 640x480); None: not (live use). reduced: live (stored_jpeg_quality None), when
+    the hsv segmentation works at 1/k of the images (segment.max_width; k 2, 4 or 8 dividing their
+    size), each chain decodes and rectifies at 1/k too (`dvrkds.correction.side_chain`): at 1280x1024
+    a third of the CPU time, with features that differ from the offline path's by a resampling
+    (docs/model.md); `step_rectified` and `dvrkds correct` keep the full-size chain."""
 
     def __init__(self, model_dir: Path | str, calib_dir: Path | str, segment: dict[str, Any] | None = None,
                  hough: dict[str, Any] | None = None, lag_ms: float = 0.0, max_gap_s: float = 0.05,
                  interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None,
                  parallel: bool = True, T_ecm_psm: np.ndarray | None = None, segment_prior: bool = False,
-                 lines_prior: bool = False, stored_jpeg_quality: int | None = None) -> None:
+                 lines_prior: bool = False, stored_jpeg_quality: int | None = None, reduced: bool = True) -> None:
         calib_dir = Path(calib_dir)
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
@@ -134,10 +139,20 @@ class Corrector:
         if stored_jpeg_quality is not None and not 1 <= int(stored_jpeg_quality) <= 100:
             raise InputError(f"stored_jpeg_quality: {stored_jpeg_quality} is not a JPEG quality from 1 to 100")
         self.stored_jpeg_quality = None if stored_jpeg_quality is None else int(stored_jpeg_quality)
+        k = self._reduction() if reduced and self.stored_jpeg_quality is None else 1
         self.chains = {s: SideChain(s, self.calib.camera(s).width, self.calib.camera(s).height, self.maps[s], self.interp,
-                                    self.segmenter, self.hough, self.size, self.stored_jpeg_quality) for s in SIDES}
+                                    self.segmenter, self.hough, self.size, self.stored_jpeg_quality, k,
+                                    reduced_rectification_maps(self.calib.camera(s), k, cv2.CV_16SC2) if k > 1 else None)
+                       for s in SIDES}
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
+
+    def _reduction(self) -> int:
+        """k of the reduced chains (see the class docstring), 1 when they cannot be used."""
+        if not isinstance(self.segmenter, HsvSegmenter):
+            return 1
+        k = reduction(self.calib.width, self.segmenter.max_width)
+        return k if k in REDUCED_DECODE and self.calib.width % k == 0 and self.calib.height % k == 0 else 1
 
     @classmethod
     def from_params(cls, model_dir: Path | str, calib_dir: Path | str, params_path: Path | str, trajectory: str = "",
@@ -202,11 +217,9 @@ class Corrector:
 
     # ---- frames ------------------------------------------------------------------------------
 
-    def _image(self, data, side: str) -> np.ndarray:
-        return self.chains[side].image(data)
-
     def rectify(self, left, right) -> tuple[np.ndarray, np.ndarray]:
-        """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps."""
+        """Raw images (JPEG bytes or BGR arrays) -> rectified BGR images, as the rectify stage remaps,
+        at the chains' working size (1/k when `reduced`)."""
         return self.chains["left"].rectified(left), self.chains["right"].rectified(right)
 
     def guides(self, theta_obs: np.ndarray) -> dict[str, tuple]:

@@ -46,6 +46,7 @@ import numpy as np
 from dvrkds.vision.line_prior import (PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, rescale_lines, same_branch,
                                       separation)
 from dvrkds.vision.mask_edges import border_pixels, canny_box, canny_near_mask, hough_lines, meets_exits
+from dvrkds.vision.scale import reduction
 
 
 @dataclass(frozen=True)
@@ -395,7 +396,7 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
     """
     if mask.ndim != 2:
         raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
-    k = mask.shape[1] // (max_width + 1) + 1 if max_width > 0 else 1
+    k = reduction(mask.shape[1], max_width)
     if k > 1:
         H, W = mask.shape
         small = cv2.compare(cv2.resize(mask, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA), 127,
@@ -405,12 +406,7 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
         r = shaft_lines(small, canny_low, canny_high, hough_threshold, min_run_px, max_angle_deg, min_separation_px,
                         candidates, step_px, closeup_angle_deg, closeup_min_run_px, e, prior_margin_deg, prior_angle_deg,
                         prior_offset_px)
-        if not r.valid:
-            return INVALID
-        lines = rescale_lines(r.lines, 1.0 / sx, 1.0 / sy)
-        order = np.argsort(lines[:, 1])
-        runs = (int(round(r.run_px[0] / sx)), int(round(r.run_px[1] / sx)))
-        return ShaftLines(lines[order], True, (runs[order[0]], runs[order[1]]))
+        return enlarged(r, sx, sy)
     px = _Px.of(mask.shape, min_run_px, min_separation_px)
     prior = None
     bounds = [(math.radians(max_angle_deg), 0), (math.radians(closeup_angle_deg), int(round(closeup_min_run_px * px.length)))]
@@ -439,6 +435,17 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
                 if r.valid:
                     return r
     return INVALID
+
+
+def enlarged(r: ShaftLines, sx: float, sy: float) -> ShaftLines:
+    """The lines found in a mask that is an image resized by (sx, sy), in the image's pixels (their
+    order and run lengths as `shaft_lines` gives them for the image)."""
+    if not r.valid:
+        return INVALID
+    lines = rescale_lines(r.lines, 1.0 / sx, 1.0 / sy)
+    order = np.argsort(lines[:, 1])
+    runs = (int(round(r.run_px[0] / sx)), int(round(r.run_px[1] / sx)))
+    return ShaftLines(lines[order], True, (runs[order[0]], runs[order[1]]))
 
 
 #: with a prior, a run from the border may start this far (px at 640x480) from the image frame: a

@@ -39,6 +39,7 @@ from dvrkds.errors import InputError
 from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, chroma_cap, disk, filter_components, grey_background,
                                   refine_edges, saturation_mask, unlit_periphery)
 from dvrkds.vision.prior import REF_WIDTH, apply_prior, check_prior
+from dvrkds.vision.scale import reduction
 
 BACKENDS = ("hsv", "sam2", "files")
 #: how tool masks are stored: PNG without row filters (a quarter of the encoding time of a flat mask)
@@ -77,7 +78,7 @@ class HsvSegmenter:
         than `max_width` (0: no limit) is segmented at 1/k of its size (k the least integer with
         W // k <= max_width) and the mask brought back to full size (linear, thresholded at half)."""
         p = None if prior is None else check_prior(prior, image)
-        k = image.shape[1] // (self.max_width + 1) + 1 if self.max_width > 0 else 1
+        k = reduction(image.shape[1], self.max_width)
         if k > 1:
             H, W = image.shape[:2]
             small = (max(1, W // k), max(1, H // k))
