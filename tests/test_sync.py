@@ -163,3 +163,19 @@ def test_the_video_lag_moves_the_joints_instant_fixed_or_from_the_lag_stage(tmp_
         assert np.allclose(np.stack(v.psm_q)[:, 0], np.sin((v.stamp_ns - expect * 1e6) / 1e9), atol=2e-5)
     with pytest.raises(InputError, match="sync.lag is auto"):
         sync_trajectory(src, None, tmp_path / "x", Settings(30.0, 5.0, 0.05, None))
+
+
+def test_stamped_rows_keep_the_newest_span_through_moves_and_growth():
+    """The Corrector's joint buffer holds exactly the readings within its span of the newest, oldest
+    first, whether it moves its rows to the front (span shorter than its capacity) or grows."""
+    from dvrkds.timeseries import StampedRows
+
+    for span, capacity in ((100, 4), (10**9, 2)):
+        buf, pushed = StampedRows(2, span, capacity), []
+        for t in range(0, 700, 7):
+            buf.push(t, np.array([t, -t], float))
+            pushed.append(t)
+            stamps, rows = buf.arrays()
+            kept = [s for s in pushed if s >= t - span]
+            assert stamps.tolist() == kept
+            np.testing.assert_array_equal(rows, np.array([[s, -s] for s in kept], float))

@@ -34,3 +34,34 @@ def resample(stamps: np.ndarray, values: np.ndarray, at: np.ndarray, max_gap_ns:
     interp[exact] = values[np.minimum(hi, len(stamps) - 1)[exact]]
     out[valid] = interp[valid]
     return out, valid
+
+
+class StampedRows:
+    """The newest `span_ns` of a stream of (stamp, (D,) row) readings pushed in time order, held in
+    numpy arrays (amortised O(1) per push, no copy per read)."""
+
+    def __init__(self, width: int, span_ns: int, capacity: int = 256) -> None:
+        self.span_ns = int(span_ns)
+        self._stamps = np.empty(capacity, np.int64)
+        self._rows = np.empty((capacity, int(width)), np.float64)
+        self._lo = self._hi = 0
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    def push(self, stamp_ns: int, row: np.ndarray) -> None:
+        """Appends one reading and drops those older than span_ns before it."""
+        if self._hi == len(self._stamps):  # full at the end: move the held rows to the front, growing if half full
+            n, cap = len(self), len(self._stamps)
+            stamps, rows = self._stamps, self._rows
+            if n > cap // 2:
+                self._stamps, self._rows = np.empty(2 * cap, np.int64), np.empty((2 * cap, rows.shape[1]), np.float64)
+            self._stamps[:n], self._rows[:n] = stamps[self._lo:self._hi], rows[self._lo:self._hi]
+            self._lo, self._hi = 0, n
+        self._stamps[self._hi], self._rows[self._hi] = int(stamp_ns), row
+        self._hi += 1
+        self._lo += int(np.searchsorted(self._stamps[self._lo:self._hi], int(stamp_ns) - self.span_ns, side="left"))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """((N,) int64 stamps, (N, D) rows), oldest first (views: read, do not keep)."""
+        return self._stamps[self._lo:self._hi], self._rows[self._lo:self._hi]

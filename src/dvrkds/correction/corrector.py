@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from dvrkds.camera.rectify_maps import INTERPOLATION, reduced_rectification_maps
 from dvrkds.correction.checkpoint import load_model
 from dvrkds.correction.frame import PairFeatures, pair_batch
 from dvrkds.correction.side_chain import REDUCED_DECODE, SideChain, Silhouette
-from dvrkds.correction.training import predict
+from dvrkds.correction.training import predict, sides_of
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
 from dvrkds.kinematics.parametrization import theta_to_eef
@@ -36,7 +35,8 @@ from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
 from dvrkds.registration import Registration, read_registration_source
 from dvrkds.render.priors import SIDES, prior_frames, prior_shaft_edges
-from dvrkds.timeseries import resample
+from dvrkds.render.tool_render import render_theta_split
+from dvrkds.timeseries import StampedRows, resample
 from dvrkds.tool import KEYPOINT_NAMES
 from dvrkds.vision.scale import reduction
 from dvrkds.vision.segmentation import HsvSegmenter, Sam2Segmenter, make_segmenter
@@ -130,7 +130,7 @@ class Corrector:
         self.buffer_ns = int(round(buffer_s * 1e9))
         self.interp = INTERPOLATION[interpolation]
         self.maps = {s: self.calib.rectification_maps(s, cv2.CV_16SC2) for s in ("left", "right")}
-        self.joints: deque = deque()  # (stamp_ns, psm (6,), jaw, ecm (4,))
+        self.joints = StampedRows(11, self.buffer_ns)  # psm (6,), jaw, ecm (4,)
         self.model_dir = Path(model_dir)
         self.size = (self.cfg.image_width, self.cfg.image_height)
         if threads:
@@ -194,25 +194,22 @@ class Corrector:
     def push_joints(self, stamp_ns: int, psm_q, jaw: float, ecm_q) -> None:
         """One joint reading (measured PSM (6,), jaw, ECM (4,)); readings older than buffer_s
         before the newest are dropped. Push them in time order."""
-        self.joints.append((int(stamp_ns), np.asarray(psm_q, np.float64).reshape(6), float(jaw),
-                            np.asarray(ecm_q, np.float64).reshape(4)))
-        while self.joints and self.joints[0][0] < int(stamp_ns) - self.buffer_ns:
-            self.joints.popleft()
+        self.joints.push(int(stamp_ns), np.concatenate([np.asarray(psm_q, np.float64).reshape(6), [float(jaw)],
+                                                        np.asarray(ecm_q, np.float64).reshape(4)]))
 
     def joints_at(self, stamp_ns: int) -> tuple[np.ndarray, float, np.ndarray] | None:
         """(psm (6,), jaw, ecm (4,)) interpolated at stamp_ns - lag as the sync stage does; the newest
         reading when the stamp is past it by at most max_gap_s (live: the next one is not here yet);
         None when neither."""
-        if not self.joints:
+        if not len(self.joints):
             return None
         at = int(stamp_ns) - self.lag_ns
-        stamps = np.array([j[0] for j in self.joints], np.int64)
-        values = np.array([np.concatenate([j[1], [j[2]], j[3]]) for j in self.joints])
+        stamps, values = self.joints.arrays()
         v, ok = resample(stamps, values, np.array([at]), self.max_gap_ns)
         if not ok[0]:
             if not 0 <= at - stamps[-1] <= self.max_gap_ns:
                 return None
-            v = values[-1:]
+            v = values[-1:].copy()
         return v[0, :6], float(v[0, 6]), v[0, 7:]
 
     # ---- frames ------------------------------------------------------------------------------
@@ -277,20 +274,50 @@ class Corrector:
         return self._step(left, right, stamp_ns, keypoints, rectified=True)
 
     def _step(self, left, right, stamp_ns: int, keypoints, rectified: bool) -> CorrectedPose | None:
+        # While the worker decodes and rectifies both images (OpenCV, without the GIL), this thread
+        # computes what needs only the joints: theta_obs, its silhouettes and shaft edges, and its
+        # rendering at the model's size; then each thread runs one image's segmentation and lines.
         t0 = time.perf_counter()
         joints = self.joints_at(stamp_ns)
         if joints is None:
             return None
         psm, jaw, ecm = joints
-        _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
-        feats = self.features(left, right, rectified, self.guides(theta_obs[0]))  # a bad image's error first
+        k = 1 if rectified else self.chains["left"].reduce
+        images = None if rectified else self._run(self.rectify, left, right)
+        try:
+            _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)
+            guides = self.guides(theta_obs[0])
+            priors = {s: self.chains[s].guide(guides.get(s), k) for s in SIDES}
+            with torch.no_grad():
+                observed = render_theta_split(torch.as_tensor(theta_obs, dtype=torch.float32), self.camera.resized(*self.size),
+                                              self.camera, sides_of(self.model), 1.0)
+        finally:
+            rect = (left, right) if images is None else images.result()  # a bad image's error first
+        right_f = self._run(self.chains["right"].features_of, rect[1], k, *priors["right"])
+        try:
+            left_f = self.chains["left"].features_of(rect[0], k, *priors["left"])
+        except BaseException:
+            wait([right_f])  # the worker is free again for the next frame; the left image's error first
+            raise
+        feats = PairFeatures.of(left_f, right_f.result())
         kp, conf = self._keypoints(keypoints)
         batch = pair_batch(feats, kp, conf, theta_obs[0], self.camera, *self.size)
         with torch.no_grad():
-            theta = predict(self.model, batch).double()
+            theta = predict(self.model, batch, observed=observed).double()
             T_cam_eef = theta_to_eef(theta, self.tool)[0]
             T_cam_rcm = T_cam_psm_rcm(torch.as_tensor(ecm[None], dtype=torch.float64), self.registration)[0]
             T_rcm_eef = invert_transform(T_cam_rcm) @ T_cam_eef
         th = theta[0].numpy()
         return CorrectedPose(int(stamp_ns), T_cam_eef.numpy(), T_rcm_eef.numpy(), float(th[9]), th, theta_obs[0],
                              time.perf_counter() - t0)
+
+    def _run(self, fn, *args) -> Future:
+        """fn(*args) in the worker thread (`parallel`), else here, as a Future."""
+        if self.pool is not None:
+            return self.pool.submit(fn, *args)
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except BaseException as e:  # raised again by result(), where the worker's would be
+            done.set_exception(e)
+        return done

@@ -85,11 +85,12 @@ def observed_render(batch: FrameBatch, sides: tuple[str, ...], sigma: float) -> 
         return render_batch(batch.theta_obs, batch, sides, sigma)
 
 
-def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0) -> torch.Tensor:
-    """(B, 10) theta_hat for a batch (the network's input rendering included)."""
+def predict(model: CorrectionNet, batch: FrameBatch, sigma: float = 1.0, observed: ToolRender | None = None) -> torch.Tensor:
+    """(B, 10) theta_hat for a batch (the network's input rendering included; observed: that
+    rendering, `observed_render(batch, sides_of(model), sigma)`, when already made)."""
     sides = sides_of(model)
     C = len(sides)
-    obs = observed_render(batch, sides, sigma)
+    obs = observed_render(batch, sides, sigma) if observed is None else observed
     fc = batch.features_camera
     keypoints, lines = network_references(batch, obs, C)
     return model(batch.masks[:, :C], obs.silhouettes, keypoints, obs.keypoints, lines, obs.lines, batch.theta_obs,
