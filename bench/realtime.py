@@ -184,6 +184,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=60, help="frames timed per resolution (after 5 warm-up frames)")
     parser.add_argument("--threads", type=int, default=1, help="torch and OpenCV intra-op threads")
+    parser.add_argument("--plain-heap", action="store_true", help="leave malloc's thresholds as they are (Corrector keep_heap=False)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
@@ -201,7 +202,8 @@ def main() -> None:
                                         dict(configured, image_width=model_size[0], image_height=model_size[1]))
             model_dir = save_model(CorrectionNet(cfg).eval(), tmp / f"model_{label}")
             cdir = calib if size is None else scaled_calibration(calib, tmp / "calib/hd", *size)
-            c, one = (Corrector.from_params(model_dir, cdir, ROOT / "params.yaml", parallel=p) for p in (True, False))
+            c, one = (Corrector.from_params(model_dir, cdir, ROOT / "params.yaml", parallel=p, keep_heap=not args.plain_heap)
+                      for p in (True, False))
             label = f"{label} (model input {cfg.image_width}x{cfg.image_height})"
             base = read_ros_stereo(calib)
             scale = None if size is None else (size[0] / base.width, size[1] / base.height)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -200,6 +202,39 @@ def test_live_hd_runs_the_reduced_chain_and_gives_the_full_chains_poses(workspac
         assert not np.allclose(got.theta, got.theta_obs)
         compared += 1
     assert compared >= 3
+
+
+_FAULTS_PER_FRAME = """
+import resource, sys
+import pyarrow.parquet as pq
+from dvrkds.correction.corrector import Corrector
+ws, keep = sys.argv[1], sys.argv[2] == "1"
+c = Corrector.from_params(f"{ws}/data/models/tiny_no_kp", f"{ws}/calib/seen", f"{ws}/params.yaml", keep_heap=keep)
+inter = f"{ws}/data/interim"
+joints = pq.read_table(f"{inter}/ingest/plain_000/joints.parquet").to_pandas()
+psm, jaw, ecm = (joints[joints.role == r] for r in ("psm", "jaw", "ecm"))
+for i in range(len(psm)):
+    c.push_joints(int(psm.stamp_ns.iloc[i]), psm.position.iloc[i], jaw.position.iloc[i][0], ecm.position.iloc[i])
+stamps = dict(zip(*(pq.read_table(f"{inter}/sync/plain_000/frames.parquet").to_pydict()[k] for k in ("pair_index", "stamp_ns"))))
+images = pq.read_table(f"{inter}/rectify/plain_000/images.parquet").to_pydict()
+frames = list(zip(images["pair_index"], images["image_left"], images["image_right"]))[5:]
+for p, left, right in frames[:3]:
+    c.step(left, right, stamps[p])
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for p, left, right in frames[3:23]:
+    c.step(left, right, stamps[p])
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc: the page faults counted are Linux's")
+def test_keep_heap_stops_each_frames_page_faults(workspace):
+    """Without keep_heap, glibc's malloc hands each frame's images fresh pages (hundreds of page
+    faults a frame at 640x480); with it the freed blocks are reused. Each in a fresh process: the
+    setting is process-wide."""
+    faults = [float(subprocess.run([sys.executable, "-c", _FAULTS_PER_FRAME, str(workspace), flag], capture_output=True,
+                                   text=True, check=True).stdout.split()[-1]) for flag in ("0", "1")]
+    assert faults[0] > 100 and faults[1] < 0.1 * faults[0], faults
 
 
 # ---- dvrkds correct ----------------------------------------------------------------------------

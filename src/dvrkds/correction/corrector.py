@@ -30,6 +30,7 @@ from dvrkds.correction.side_chain import REDUCED_DECODE, SideChain, Silhouette
 from dvrkds.correction.training import predict, sides_of
 from dvrkds.errors import InputError
 from dvrkds.geometry import invert_transform
+from dvrkds.heap import keep_freed_blocks
 from dvrkds.kinematics.parametrization import theta_to_eef
 from dvrkds.kinematics.tables import TOOLS
 from dvrkds.labels.observation import T_cam_psm_rcm, observed_pose
@@ -99,14 +100,19 @@ class Corrector:
     the hsv segmentation works at 1/k of the images (segment.max_width; k 2, 4 or 8 dividing their
     size), each chain decodes and rectifies at 1/k too (`dvrkds.correction.side_chain`): at 1280x1024
     a third of the CPU time, with features that differ from the offline path's by a resampling
-    (docs/model.md); `step_rectified` and `dvrkds correct` keep the full-size chain."""
+    (docs/model.md); `step_rectified` and `dvrkds correct` keep the full-size chain. keep_heap: this
+    process's malloc keeps freed image-sized blocks for the next frame (`dvrkds.heap`, process-wide:
+    without it each frame's new images cost page faults)."""
 
     def __init__(self, model_dir: Path | str, calib_dir: Path | str, segment: dict[str, Any] | None = None,
                  hough: dict[str, Any] | None = None, lag_ms: float = 0.0, max_gap_s: float = 0.05,
                  interpolation: str = "linear", buffer_s: float = 2.0, threads: int | None = None,
                  parallel: bool = True, T_ecm_psm: np.ndarray | None = None, segment_prior: bool = False,
-                 lines_prior: bool = False, stored_jpeg_quality: int | None = None, reduced: bool = True) -> None:
+                 lines_prior: bool = False, stored_jpeg_quality: int | None = None, reduced: bool = True,
+                 keep_heap: bool = True) -> None:
         calib_dir = Path(calib_dir)
+        if keep_heap:
+            keep_freed_blocks()
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
                 raise InputError(f"{calib_dir / f}: missing; give the calibration set of this recording (calib/<set>/)")
