@@ -167,20 +167,23 @@ def _doubled(cam):
     return dataclasses.replace(cam, width=2 * cam.width, height=2 * cam.height, K=to_double @ cam.K, P=to_double @ cam.P)
 
 
-def test_live_hd_runs_the_reduced_chain_and_gives_the_full_chains_poses(workspace, tmp_path):
+@pytest.mark.parametrize("parallel", [True, False])
+def test_live_hd_runs_the_reduced_chain_and_gives_the_full_chains_poses(workspace, tmp_path, parallel):
     """At 1280x960 with the segmentation at 1/2 (segment.max_width 960), a live Corrector decodes and
-    rectifies at 1/2; its poses are the full-size chain's (the offline path's) up to a resampling.
-    Not when the images go through the stored JPEG (`dvrkds correct`), nor without a reduced
-    segmentation, nor when asked not to."""
+    rectifies at 1/2, its priors rendered at 1/2; its poses are the full-size chain's (the offline
+    path's) up to a resampling. Not when the images go through the stored JPEG (`dvrkds correct`),
+    nor without a reduced segmentation, nor with lines searched at full size, nor when asked not to."""
     ws = workspace
     hd = _hd_calibration(ws, tmp_path / "calib/hd")
     model = ws / "data/models/tiny_no_kp"
-    kw = dict(segment=dict(backend="hsv", max_width=960), hough=dict(max_width=960), parallel=False)
+    kw = dict(segment=dict(backend="hsv", max_width=960), hough=dict(max_width=960), parallel=parallel,
+              segment_prior=True, lines_prior=True)
     live, full = Corrector(model, hd, **kw), Corrector(model, hd, reduced=False, **kw)
     assert [c.reduce for c in live.chains.values()] == [2, 2]
     assert [c.reduce for c in full.chains.values()] == [1, 1]
     assert Corrector(model, hd, stored_jpeg_quality=90, **kw).chains["left"].reduce == 1
     assert Corrector(model, hd, parallel=False).chains["left"].reduce == 1  # max_width 0: segmented at full size
+    assert Corrector(model, hd, **dict(kw, hough={})).chains["left"].reduce == 1  # lines at full size
     joints = pq.read_table(ws / "data/interim/ingest" / TRAJ / "joints.parquet").to_pandas()
     by_role = {r: joints[joints.role == r] for r in ("psm", "jaw", "ecm")}
     for c in (live, full):
@@ -198,7 +201,7 @@ def test_live_hd_runs_the_reduced_chain_and_gives_the_full_chains_poses(workspac
         if ref is None:
             continue
         assert np.abs(got.T_cam_eef[:3, 3] - ref.T_cam_eef[:3, 3]).max() < 2e-4
-        assert np.abs(got.theta - ref.theta).max() < 5e-3
+        assert np.abs(got.theta - ref.theta).max() < 0.05  # the tiny random head amplifies a line that moves
         assert not np.allclose(got.theta, got.theta_obs)
         compared += 1
     assert compared >= 3

@@ -101,6 +101,18 @@ def test_the_reduced_chain_reads_the_size_from_the_header_and_refuses_bad_payloa
             chain.decode(bad)
     with pytest.raises(InputError, match="left image is 640x512"):
         chain.decode(np.zeros((512, 640, 3), np.uint8))
+    with pytest.raises(InputError, match="left image is 640x512"):  # rectified images come at full size
+        chain.features(np.zeros((512, 640, 3), np.uint8), True)
+
+
+def test_the_reduced_chain_area_resizes_what_is_not_a_jpeg():
+    """A PNG (OpenCV's reduced decode of a PNG is a linear resize) is decoded at full size and
+    area-resized, as a BGR array is."""
+    calib = _calibration()
+    raw = _raw_scene(calib)
+    chain = _chains(calib, 2)
+    png = cv2.imencode(".png", raw)[1].tobytes()
+    np.testing.assert_array_equal(chain.decode(png), chain.decode(raw))
 
 
 def test_encoded_image_size_from_jpeg_and_png_headers():

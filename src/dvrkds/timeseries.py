@@ -42,6 +42,7 @@ class StampedRows:
 
     def __init__(self, width: int, span_ns: int, capacity: int = 256) -> None:
         self.span_ns = int(span_ns)
+        capacity = max(1, int(capacity))
         self._stamps = np.empty(capacity, np.int64)
         self._rows = np.empty((capacity, int(width)), np.float64)
         self._lo = self._hi = 0

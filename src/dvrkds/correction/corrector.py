@@ -86,10 +86,11 @@ class Corrector:
     arguments (None: the hsv back-end's and shaft_lines' own defaults, the colour model's later
     tests off; `from_params` takes a workspace's params.yaml); lag_ms: the joints are read at the image
     stamp minus this; max_gap_s: as sync.max_interpolation_gap_s; threads: torch's intra-op
-    threads (None: left as they are); parallel: the right image's chain (decode, rectify, segment,
-    shaft lines, its silhouette of theta_obs) runs in a worker thread beside the left one's (not with
-    the sam2 back-end, whose predictor holds per-image state; a worker process was slower: sending an
-    HD mask back cost more than the GIL). `close()` (or a `with` block) stops the worker.
+    threads (None: left as they are); parallel: a worker thread decodes and rectifies both images
+    while this one computes theta_obs's priors and rendering, then runs the right image's
+    segmentation and lines beside the left one's (not with the sam2 back-end, whose predictor holds
+    per-image state). `close()` (or a `with` block) stops the worker. Call `push_joints` and `step`
+    from one thread (a ROS node's single-threaded executor does).
     T_ecm_psm: (4, 4) the base-to-base transform in place of registration.yaml's; required when it
     says `registration: suj` (the recording's, `dvrkds.stages.suj_table.resolve_registration`).
     segment_prior, lines_prior: as params.yaml's segment.prior and features.prior, the silhouette
@@ -111,8 +112,6 @@ class Corrector:
                  lines_prior: bool = False, stored_jpeg_quality: int | None = None, reduced: bool = True,
                  keep_heap: bool = True) -> None:
         calib_dir = Path(calib_dir)
-        if keep_heap:
-            keep_freed_blocks()
         for f in ("left.yaml", "right.yaml", "registration.yaml"):
             if not (calib_dir / f).is_file():
                 raise InputError(f"{calib_dir / f}: missing; give the calibration set of this recording (calib/<set>/)")
@@ -150,6 +149,8 @@ class Corrector:
                                     self.segmenter, self.hough, self.size, self.stored_jpeg_quality, k,
                                     reduced_rectification_maps(self.calib.camera(s), k, cv2.CV_16SC2) if k > 1 else None)
                        for s in SIDES}
+        if keep_heap:
+            keep_freed_blocks()
         parallel = parallel and not isinstance(self.segmenter, Sam2Segmenter)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="corrector") if parallel else None
 
@@ -158,7 +159,9 @@ class Corrector:
         if not isinstance(self.segmenter, HsvSegmenter):
             return 1
         k = reduction(self.calib.width, self.segmenter.max_width)
-        return k if k in REDUCED_DECODE and self.calib.width % k == 0 and self.calib.height % k == 0 else 1
+        lines_k = reduction(self.calib.width, int(self.hough.get("max_width", 0)))
+        fits = k in REDUCED_DECODE and self.calib.width % k == 0 and self.calib.height % k == 0
+        return k if fits and lines_k >= k else 1  # lines searched at full size need the full-size mask
 
     @classmethod
     def from_params(cls, model_dir: Path | str, calib_dir: Path | str, params_path: Path | str, trajectory: str = "",
@@ -228,8 +231,7 @@ class Corrector:
     def guides(self, theta_obs: np.ndarray) -> dict[str, tuple]:
         """{side: (silhouette, shaft edges (2, 2) or None)} of theta_obs (10,), as the segment stage
         (segment_prior) and the features stage (lines_prior) compute them. The silhouette is a
-        function that renders the (H, W) uint8 mask, so that each image's chain renders its own in its
-        thread (`features`), or None."""
+        `Silhouette`, rendered when called at the size its chain works at (`SideChain.guide`), or None."""
         if not (self.segment_prior or self.lines_prior):
             return {}
         frames = prior_frames(theta_obs, self.tool)
@@ -297,8 +299,13 @@ class Corrector:
             with torch.no_grad():
                 observed = render_theta_split(torch.as_tensor(theta_obs, dtype=torch.float32), self.camera.resized(*self.size),
                                               self.camera, sides_of(self.model), 1.0)
-        finally:
-            rect = (left, right) if images is None else images.result()  # a bad image's error first
+        except BaseException as e:
+            if images is not None:
+                wait([images])  # the worker is free again for the next frame
+                if isinstance(e, Exception) and images.exception() is not None:
+                    raise images.exception() from None  # a bad image's error first
+            raise
+        rect = (left, right) if images is None else images.result()
         right_f = self._run(self.chains["right"].features_of, rect[1], k, *priors["right"])
         try:
             left_f = self.chains["left"].features_of(rect[0], k, *priors["left"])

@@ -67,28 +67,30 @@ class SideChain:
         return InputError(f"the {self.side} image is {width}x{height}, its calibration {self.side}.yaml says "
                           f"{self.width}x{self.height}; use the calibration set of this camera")
 
-    def decode(self, data) -> np.ndarray:
-        """JPEG/PNG bytes or a BGR array -> the raw BGR image at the chain's working size (1/reduce;
-        at 1/k an array is area-resized); InputError when it does not decode or is not the
-        calibration's size (at 1/k read from the payload's header)."""
-        k = self.reduce
-        if not isinstance(data, (bytes, bytearray, memoryview)):
-            img = data
-        elif k == 1:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-        else:
-            size = encoded_image_size(data)
-            if size is not None and size != (self.width, self.height):
-                raise self._wrong_size(*size)
-            img = None if size is None else cv2.imdecode(np.frombuffer(data, np.uint8), REDUCED_DECODE[k])
-            if img is not None and img.shape[:2] != (self.height // k, self.width // k):
-                img = None  # a payload cut short
-            if img is not None:
-                return img
+    def image(self, data) -> np.ndarray:
+        """JPEG/PNG bytes or a BGR array -> the raw BGR image at full size; InputError when it does not
+        decode or is not the calibration's size."""
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if isinstance(data, (bytes, bytearray, memoryview)) else data
         if img is None:
             raise InputError(f"the {self.side} image cannot be decoded (not a whole JPEG/PNG payload)")
         if img.shape[:2] != (self.height, self.width):
             raise self._wrong_size(img.shape[1], img.shape[0])
+        return img
+
+    def decode(self, data) -> np.ndarray:
+        """JPEG/PNG bytes or a BGR array -> the raw BGR image at the chain's working size (1/reduce:
+        a JPEG decoded at 1/k, anything else area-resized); InputError when it does not decode or
+        is not the calibration's size (for a JPEG at 1/k read from its header)."""
+        k = self.reduce
+        if k > 1 and isinstance(data, (bytes, bytearray, memoryview)) and bytes(data[:2]) == b"\xff\xd8":
+            size = encoded_image_size(data)
+            if size is not None and size != (self.width, self.height):
+                raise self._wrong_size(*size)
+            img = None if size is None else cv2.imdecode(np.frombuffer(data, np.uint8), REDUCED_DECODE[k])
+            if img is not None and img.shape[:2] == (self.height // k, self.width // k):
+                return img
+            # not decodable at 1/k, or turned by its EXIF orientation: the full decode says which
+        img = self.image(data)
         return img if k == 1 else cv2.resize(img, (self.width // k, self.height // k), interpolation=cv2.INTER_AREA)
 
     def remap(self, raw: np.ndarray) -> np.ndarray:
@@ -122,6 +124,8 @@ class SideChain:
         shaft lines (in full-size pixels), the mask at the model's size; the mask at the working
         size; guide: see `guide`."""
         k = 1 if rectified else self.reduce
+        if rectified and np.shape(data)[:2] != (self.height, self.width):
+            raise self._wrong_size(np.shape(data)[1], np.shape(data)[0])
         return self.features_of(data if rectified else self.rectified(data), k, *self.guide(guide, k))
 
     def features_of(self, image: np.ndarray, k: int, prior: np.ndarray | None, expected: np.ndarray | None) -> SideFeatures:
