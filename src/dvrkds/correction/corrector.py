@@ -100,7 +100,7 @@ class Corrector:
     1 ms per image at 640x480); None: not (live use). reduced: live (stored_jpeg_quality None), when
     the hsv segmentation works at 1/k of the images (segment.max_width; k 2, 4 or 8 dividing their
     size), each chain decodes and rectifies at 1/k too (`dvrkds.correction.side_chain`): at 1280x1024
-    a third of the CPU time, with features that differ from the offline path's by a resampling
+    half the CPU time, with features that differ from the offline path's by a resampling
     (docs/model.md); `step_rectified` and `dvrkds correct` keep the full-size chain. keep_heap: this
     process's malloc keeps freed image-sized blocks for the next frame (`dvrkds.heap`, process-wide:
     without it each frame's new images cost page faults)."""
