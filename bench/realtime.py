@@ -7,11 +7,13 @@ calibration scaled).
 Targets (issue 29): >= 30 Hz end to end at 640x480 (mean <= 33 ms); goal >= 60 Hz (mean <= 16.7 ms,
 p95 <= 25 ms); >= 25 Hz (mean <= 40 ms) at 1280x1024.
 
-    .venv/bin/python bench/realtime.py [--frames 60] [--threads 1]
+    .venv/bin/python bench/realtime.py [--frames 60] [--threads 1] [--plain-heap]
 
-Two cores: the Corrector runs the right image's chain in a worker thread beside the left image's
-chain, so torch and OpenCV get one intra-op thread each
-(--threads). Each frame is also timed with a one-thread Corrector (parallel=False). On a shared
+Two cores: the Corrector's worker thread decodes and rectifies both images while the calling thread
+computes theta_obs's priors and rendering, then each segments one image and finds its lines, so
+torch and OpenCV get one intra-op thread each (--threads). The HD images are decoded and rectified
+at the segmentation's half size (the live reduced chain). Each frame is also timed with a one-thread
+Corrector (parallel=False); the steps one after another are that Corrector's. On a shared
 machine, torch's OpenMP threads wait for each other whenever one is descheduled: at 2 intra-op
 threads and a load of 5 on 2 cores the tiny network's forward pass took 95 ms instead of 5.
 The load average is printed before and after.
