@@ -231,13 +231,13 @@ print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc: the page faults counted are Linux's")
-def test_keep_heap_stops_each_frames_page_faults(workspace):
-    """Without keep_heap, glibc's malloc hands each frame's images fresh pages (hundreds of page
-    faults a frame at 640x480); with it the freed blocks are reused. Each in a fresh process: the
-    setting is process-wide."""
-    faults = [float(subprocess.run([sys.executable, "-c", _FAULTS_PER_FRAME, str(workspace), flag], capture_output=True,
-                                   text=True, check=True).stdout.split()[-1]) for flag in ("0", "1")]
-    assert faults[0] > 100 and faults[1] < 0.1 * faults[0], faults
+def test_a_live_corrector_frame_costs_few_page_faults(workspace):
+    """glibc's malloc handed each frame's images fresh pages (about a thousand page faults a 640x480
+    frame, most in the worker thread's arena); the Corrector keeps freed blocks in the heap
+    (keep_heap). In a fresh process: the setting is process-wide."""
+    out = subprocess.run([sys.executable, "-c", _FAULTS_PER_FRAME, str(workspace), "1"], capture_output=True, text=True,
+                         check=True).stdout
+    assert float(out.split()[-1]) < 50
 
 
 # ---- dvrkds correct ----------------------------------------------------------------------------
