@@ -143,6 +143,9 @@ def test_bad_inputs_are_one_line_each(workspace, tmp_path):
     with pytest.raises(InputError, match=r"left image is .* left\.yaml says") as e:
         c.step(small, small, 0)
     assert "\n" not in str(e.value)
+    full_size = np.zeros((c.calib.height, c.calib.width, 3), np.uint8)
+    with pytest.raises(InputError, match=r"right image is .* right\.yaml says"):
+        c.step_rectified(full_size, small, 0)
     full = np.zeros((c.calib.height, c.calib.width, 3), np.uint8)
     with pytest.raises(InputError, match=r"config\.json: the model uses keypoints") as e:
         c.step(full, full, 0)

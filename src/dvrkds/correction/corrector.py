@@ -291,6 +291,8 @@ class Corrector:
             return None
         psm, jaw, ecm = joints
         k = 1 if rectified else self.chains["left"].reduce
+        if rectified:
+            left, right = self.chains["left"].full_size(left), self.chains["right"].full_size(right)
         images = None if rectified else self._run(self.rectify, left, right)
         try:
             _, theta_obs = observed_pose(psm[None], [jaw], ecm[None], self.registration)

@@ -124,9 +124,13 @@ class SideChain:
         shaft lines (in full-size pixels), the mask at the model's size; the mask at the working
         size; guide: see `guide`."""
         k = 1 if rectified else self.reduce
-        if rectified and np.shape(data)[:2] != (self.height, self.width):
-            raise self._wrong_size(np.shape(data)[1], np.shape(data)[0])
-        return self.features_of(data if rectified else self.rectified(data), k, *self.guide(guide, k))
+        return self.features_of(self.full_size(data) if rectified else self.rectified(data), k, *self.guide(guide, k))
+
+    def full_size(self, rectified: np.ndarray) -> np.ndarray:
+        """A rectified BGR image given by the caller, InputError unless at the calibration's size."""
+        if np.shape(rectified)[:2] != (self.height, self.width):
+            raise self._wrong_size(np.shape(rectified)[1], np.shape(rectified)[0])
+        return rectified
 
     def features_of(self, image: np.ndarray, k: int, prior: np.ndarray | None, expected: np.ndarray | None) -> SideFeatures:
         """`features` of a rectified image at 1/k, its prior and expected lines in its pixels (`guide`)."""
