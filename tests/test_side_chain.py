@@ -68,13 +68,18 @@ def _chains(calib, k: int) -> SideChain:
                      reduced_rectification_maps(cam, k, cv2.CV_16SC2) if k > 1 else None)
 
 
+def _features(chain: SideChain, data):
+    """One raw image through the chain as the Corrector runs it, without priors."""
+    return chain.features_of(chain.rectified(data), chain.reduce, None, None)
+
+
 def test_the_reduced_chain_finds_the_full_chains_mask_and_lines():
     """Decoded at 1/2 and rectified straight to 1/2, the mask is the full chain's (which segments at
     1/2 after rectifying at full size) up to a resampling, and the lines, in full-size pixels, are
     its lines."""
     calib = _calibration()
     jpeg = cv2.imencode(".jpg", _raw_scene(calib), [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
-    full, reduced = _chains(calib, 1).features(jpeg, False), _chains(calib, 2).features(jpeg, False)
+    full, reduced = _features(_chains(calib, 1), jpeg), _features(_chains(calib, 2), jpeg)
     assert full.mask.shape == (H, W) and reduced.mask.shape == (H // 2, W // 2)
     up = cv2.resize(reduced.mask, (W, H), interpolation=cv2.INTER_LINEAR) > 127
     tool = full.mask > 0
@@ -85,7 +90,7 @@ def test_the_reduced_chain_finds_the_full_chains_mask_and_lines():
     assert np.abs(full.lines[:, 1] - reduced.lines[:, 1]).max() < 0.3  # a half-pixel slip moves them 0.5 px
     assert np.abs(full.small.astype(int) - reduced.small.astype(int)).mean() < 0.5
     # a BGR array is area-resized to 1/2 first: the same features again
-    from_array = _chains(calib, 2).features(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), False)
+    from_array = _features(_chains(calib, 2), cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR))
     assert np.abs(from_array.lines - reduced.lines).max() < 0.5
 
 
@@ -102,7 +107,7 @@ def test_the_reduced_chain_reads_the_size_from_the_header_and_refuses_bad_payloa
     with pytest.raises(InputError, match="left image is 640x512"):
         chain.decode(np.zeros((512, 640, 3), np.uint8))
     with pytest.raises(InputError, match="left image is 640x512"):  # rectified images come at full size
-        chain.features(np.zeros((512, 640, 3), np.uint8), True)
+        chain.full_size(np.zeros((512, 640, 3), np.uint8))
 
 
 def test_the_reduced_chain_area_resizes_what_is_not_a_jpeg():

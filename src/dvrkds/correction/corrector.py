@@ -134,7 +134,6 @@ class Corrector:
         self.max_gap_ns = int(round(max_gap_s * 1e9))
         self.buffer_ns = int(round(buffer_s * 1e9))
         self.interp = INTERPOLATION[interpolation]
-        self.maps = {s: self.calib.rectification_maps(s, cv2.CV_16SC2) for s in ("left", "right")}
         self.joints = StampedRows(11, self.buffer_ns)  # psm (6,), jaw, ecm (4,)
         self.model_dir = Path(model_dir)
         self.size = (self.cfg.image_width, self.cfg.image_height)
@@ -145,7 +144,8 @@ class Corrector:
             raise InputError(f"stored_jpeg_quality: {stored_jpeg_quality} is not a JPEG quality from 1 to 100")
         self.stored_jpeg_quality = None if stored_jpeg_quality is None else int(stored_jpeg_quality)
         k = self._reduction() if reduced and self.stored_jpeg_quality is None else 1
-        self.chains = {s: SideChain(s, self.calib.camera(s).width, self.calib.camera(s).height, self.maps[s], self.interp,
+        self.chains = {s: SideChain(s, self.calib.camera(s).width, self.calib.camera(s).height,
+                                    self.calib.rectification_maps(s, cv2.CV_16SC2), self.interp,
                                     self.segmenter, self.hough, self.size, self.stored_jpeg_quality, k,
                                     reduced_rectification_maps(self.calib.camera(s), k, cv2.CV_16SC2) if k > 1 else None)
                        for s in SIDES}
@@ -242,15 +242,18 @@ class Corrector:
                        None if lines is None else lines[k]) for k, side in enumerate(SIDES)}
 
     def features(self, left, right, rectified: bool = False, guides: dict[str, tuple] | None = None) -> PairFeatures:
-        """Both images' chains (`SideChain.features`), the right one in the worker thread when `parallel`;
+        """Both images' features as `step` finds them (rectified: full-size rectified images);
         guides: `guides(theta_obs)`, or None without priors."""
-        g = guides or {}
-        lc, rc = self.chains["left"], self.chains["right"]
-        if self.pool is None:
-            return PairFeatures.of(lc.features(left, rectified, g.get("left")), rc.features(right, rectified, g.get("right")))
-        right_f = self.pool.submit(rc.features, right, rectified, g.get("right"))
+        k = 1 if rectified else self.chains["left"].reduce
+        rect = (self.chains["left"].full_size(left), self.chains["right"].full_size(right)) if rectified else self.rectify(left, right)
+        return self._pair_features(rect, k, {s: self.chains[s].guide((guides or {}).get(s), k) for s in SIDES})
+
+    def _pair_features(self, rect: tuple, k: int, priors: dict[str, tuple]) -> PairFeatures:
+        """Each rectified image (at 1/k) segmented and its lines found, the right one in the worker
+        thread when `parallel`; priors: {side: `SideChain.guide`'s (prior, expected lines)}."""
+        right_f = self._run(self.chains["right"].features_of, rect[1], k, *priors["right"])
         try:
-            left_f = lc.features(left, rectified, g.get("left"))
+            left_f = self.chains["left"].features_of(rect[0], k, *priors["left"])
         except BaseException:
             wait([right_f])  # the worker is free again for the next frame; the left image's error first
             raise
@@ -307,14 +310,7 @@ class Corrector:
                 if isinstance(e, Exception) and images.exception() is not None:
                     raise images.exception() from None  # a bad image's error first
             raise
-        rect = (left, right) if images is None else images.result()
-        right_f = self._run(self.chains["right"].features_of, rect[1], k, *priors["right"])
-        try:
-            left_f = self.chains["left"].features_of(rect[0], k, *priors["left"])
-        except BaseException:
-            wait([right_f])  # the worker is free again for the next frame; the left image's error first
-            raise
-        feats = PairFeatures.of(left_f, right_f.result())
+        feats = self._pair_features((left, right) if images is None else images.result(), k, priors)
         kp, conf = self._keypoints(keypoints)
         batch = pair_batch(feats, kp, conf, theta_obs[0], self.camera, *self.size)
         with torch.no_grad():

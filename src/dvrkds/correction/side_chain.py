@@ -24,6 +24,7 @@ from dvrkds.errors import InputError
 from dvrkds.render.priors import prior_silhouettes
 from dvrkds.vision.line_prior import rescale_lines
 from dvrkds.vision.lines import ShaftLines, enlarged
+from dvrkds.vision.scale import reduced_mask
 
 #: cv2.imdecode flags that decode an image at 1/k (JPEG: libjpeg's DCT scaling)
 REDUCED_DECODE = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
@@ -113,18 +114,10 @@ class SideChain:
         if callable(prior):
             prior = prior(k)
         elif prior is not None and k > 1:  # a full-size mask, brought down as the segmenter does
-            prior = cv2.compare(cv2.resize((np.asarray(prior) > 0).astype(np.uint8) * 255,
-                                           (self.width // k, self.height // k), interpolation=cv2.INTER_AREA), 127, cv2.CMP_GT)
+            prior = reduced_mask(np.asarray(prior) > 0, k)
         if expected is not None and k > 1:
             expected = rescale_lines(np.asarray(expected, np.float64).reshape(2, 2), 1.0 / k, 1.0 / k)
         return prior, expected
-
-    def features(self, data, rectified: bool, guide: tuple | None = None) -> SideFeatures:
-        """(decode and rectify unless `rectified`: then data is the full-size rectified image,) segment,
-        shaft lines (in full-size pixels), the mask at the model's size; the mask at the working
-        size; guide: see `guide`."""
-        k = 1 if rectified else self.reduce
-        return self.features_of(self.full_size(data) if rectified else self.rectified(data), k, *self.guide(guide, k))
 
     def full_size(self, rectified: np.ndarray) -> np.ndarray:
         """A rectified BGR image given by the caller, InputError unless at the calibration's size."""
@@ -133,7 +126,9 @@ class SideChain:
         return rectified
 
     def features_of(self, image: np.ndarray, k: int, prior: np.ndarray | None, expected: np.ndarray | None) -> SideFeatures:
-        """`features` of a rectified image at 1/k, its prior and expected lines in its pixels (`guide`)."""
+        """A rectified image at 1/k (`rectified`, or a full-size one given: k 1) segmented, its shaft
+        lines (in full-size pixels) and its mask at the model's size; prior and expected lines in its
+        pixels (`guide`). The mask stays at the working size."""
         f = side_features(image, self.side, self.segmenter, self.hough, 0, self.size, prior, expected)
         if k == 1:
             return f

@@ -46,7 +46,7 @@ import numpy as np
 from dvrkds.vision.line_prior import (PRIOR_OFFSET_WIDTHS, ExpectedEdges, line_offset, project_point, rescale_lines, same_branch,
                                       separation)
 from dvrkds.vision.mask_edges import border_pixels, canny_box, canny_near_mask, hough_lines, meets_exits
-from dvrkds.vision.scale import reduction
+from dvrkds.vision.scale import reduced_mask, reduction
 
 
 @dataclass(frozen=True)
@@ -399,8 +399,7 @@ def shaft_lines(mask: np.ndarray, canny_low: float = 50, canny_high: float = 150
     k = reduction(mask.shape[1], max_width)
     if k > 1:
         H, W = mask.shape
-        small = cv2.compare(cv2.resize(mask, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA), 127,
-                            cv2.CMP_GT)
+        small = reduced_mask(mask, k)
         sx, sy = small.shape[1] / W, small.shape[0] / H
         e = None if expected is None else rescale_lines(np.asarray(expected, np.float64).reshape(-1, 2), sx, sy)
         r = shaft_lines(small, canny_low, canny_high, hough_threshold, min_run_px, max_angle_deg, min_separation_px,

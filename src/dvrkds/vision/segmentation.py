@@ -39,7 +39,7 @@ from dvrkds.errors import InputError
 from dvrkds.vision.colour import (ROI_MARGIN, _refine_edges_full, chroma_cap, disk, filter_components, grey_background,
                                   refine_edges, saturation_mask, unlit_periphery)
 from dvrkds.vision.prior import REF_WIDTH, apply_prior, check_prior
-from dvrkds.vision.scale import reduction
+from dvrkds.vision.scale import reduced_mask, reduction
 
 BACKENDS = ("hsv", "sam2", "files")
 #: how tool masks are stored: PNG without row filters (a quarter of the encoding time of a flat mask)
@@ -82,8 +82,8 @@ class HsvSegmenter:
         if k > 1:
             H, W = image.shape[:2]
             small = (max(1, W // k), max(1, H // k))
-            sp = None if p is None else cv2.resize(p.astype(np.uint8) * 255, small, interpolation=cv2.INTER_AREA)
-            m = self._segment(cv2.resize(image, small, interpolation=cv2.INTER_AREA), None if sp is None else sp >= 128)
+            sp = None if p is None else reduced_mask(p, k) > 0
+            m = self._segment(cv2.resize(image, small, interpolation=cv2.INTER_AREA), sp)
             return cv2.compare(cv2.resize(m, (W, H), interpolation=cv2.INTER_LINEAR), 127, cv2.CMP_GT)
         return self._segment(image, p)
 
